@@ -1,0 +1,31 @@
+"""The ``leafprobe`` command line.
+
+One module per command family, each registering its commands on :data:`app`:
+
+==================  ==========================================================
+module              commands
+==================  ==========================================================
+``_config.py``      ``config show``
+``_store.py``       ``import``, ``ls``
+``_scan.py``        ``scan``
+``_demo.py``        ``demo``
+==================  ==========================================================
+
+A command parses its options, loads the configuration, calls one library runner, draws progress
+and prints results; with ``--json`` the last line of standard output is one JSON object. A
+:class:`~leafprobe.errors.LeafprobeError` becomes one line on standard error and exit code 2.
+"""
+
+from __future__ import annotations
+
+from leafprobe.cli._app import app
+
+# Command modules register themselves on `app` when imported (order = order in --help).
+from leafprobe.cli import _config  # noqa: E402,F401
+
+__all__ = ["app", "run"]
+
+
+def run() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,175 @@
+"""Typed readers and writers over the store's bytes (as ``plantdb.io`` does).
+
+========================  ===========================  ==========  =============================
+what                      Python type                  extension   reader / writer
+========================  ===========================  ==========  =============================
+JSON                      dict / list                  ``json``    read_json / write_json
+RGB image                 (H, W, 3) uint8              ``jpg``     read_image / encode_jpeg
+mask                      (H, W) bool                  ``png``     read_mask / encode_png
+point cloud               points (N, 3) m, normals,    ``ply``     read_point_cloud /
+                          extra per-point properties               encode_point_cloud
+========================  ===========================  ==========  =============================
+
+Point clouds are stored in **millimetres** with a ``comment units mm`` header line (ROMI's
+convention) and returned in **metres**: this module is the only place that converts them.
+Readers take a :class:`~leafprobe.store.File`; encoders return bytes to hand to
+``FilesetWriter.write_raw`` or ``Scan.append_file``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from leafprobe.errors import InputDataError
+from leafprobe.store import File
+
+__all__ = [
+    "read_json",
+    "encode_json",
+    "read_image",
+    "decode_image",
+    "encode_jpeg",
+    "encode_png",
+    "read_mask",
+    "read_point_cloud",
+    "decode_point_cloud",
+    "encode_point_cloud",
+]
+
+
+def encode_json(data: Any) -> bytes:
+    """JSON bytes (UTF-8, indented, numpy values converted)."""
+
+    def default(o: Any) -> Any:
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+    return json.dumps(data, indent=2, default=default).encode("utf-8")
+
+
+def read_json(file: File) -> Any:
+    try:
+        return json.loads(file.read_raw())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputDataError(f"{file.path} is not valid JSON ({err}); re-run the stage that wrote it") from None
+
+
+def decode_image(data: bytes, *, name: str = "image") -> NDArray[np.uint8]:
+    """Decode JPEG/PNG bytes to (H, W, 3) uint8 RGB."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            im.load()
+            return np.asarray(im.convert("RGB"))
+    except (UnidentifiedImageError, OSError) as err:
+        raise InputDataError(f"{name} is not a readable image ({err}); re-take or remove it") from None
+
+
+def read_image(file: File) -> NDArray[np.uint8]:
+    """Read an image file of the store as (H, W, 3) uint8 RGB."""
+    return decode_image(file.read_raw(), name=str(file.path))
+
+
+def encode_jpeg(image: ArrayLike, quality: int = 92) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(buf, format="JPEG", quality=quality)
+    return buf.getvalue()
+
+
+def encode_png(image: ArrayLike) -> bytes:
+    """PNG bytes of an RGB image, a grey image, or a boolean mask (stored as 0/255)."""
+    from PIL import Image
+
+    arr = np.asarray(image)
+    if arr.dtype == bool:
+        arr = arr.astype(np.uint8) * 255
+    buf = io.BytesIO()
+    Image.fromarray(arr.astype(np.uint8)).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def read_mask(file: File) -> NDArray[np.bool_]:
+    """Read a mask PNG as (H, W) bool (pixels >= 128 are foreground)."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(file.read_raw())) as im:
+        return np.asarray(im.convert("L")) >= 128
+
+
+def encode_point_cloud(points: ArrayLike, normals: ArrayLike | None = None,
+                       properties: dict[str, ArrayLike] | None = None, *, binary: bool = True) -> bytes:
+    """PLY bytes of a point cloud, written in millimetres with ``comment units mm``.
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Positions in metres (world frame).
+    normals : (N, 3) array_like, optional
+        Unit normals (unitless, not scaled).
+    properties : dict of str to (N,) array_like, optional
+        Extra per-point properties (e.g. ``label``, ``instance``), written with their dtype.
+    """
+    from plyfile import PlyData, PlyElement
+
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    fields: list[tuple[str, Any]] = [("x", "f4"), ("y", "f4"), ("z", "f4")]
+    columns: list[NDArray] = [p[:, 0] * 1000.0, p[:, 1] * 1000.0, p[:, 2] * 1000.0]
+    if normals is not None:
+        n = np.asarray(normals, dtype=float).reshape(-1, 3)
+        fields += [("nx", "f4"), ("ny", "f4"), ("nz", "f4")]
+        columns += [n[:, 0], n[:, 1], n[:, 2]]
+    for key, values in (properties or {}).items():
+        v = np.asarray(values)
+        if v.shape != (len(p),):
+            raise InputDataError(f"property '{key}' has shape {v.shape}, expected ({len(p)},)")
+        fields.append((key, v.dtype.str))
+        columns.append(v)
+    arr = np.empty(len(p), dtype=fields)
+    for (name, _), col in zip(fields, columns):
+        arr[name] = col
+    ply = PlyData([PlyElement.describe(arr, "vertex")], text=not binary, comments=["units mm"])
+    buf = io.BytesIO()
+    ply.write(buf)
+    return buf.getvalue()
+
+
+def decode_point_cloud(data: bytes, *, name: str = "point cloud") -> dict[str, NDArray]:
+    """Decode PLY bytes: ``{"points": (N, 3) metres, "normals": (N, 3) or absent, <property>: (N,)}``.
+
+    A file without ``comment units mm`` is assumed to be in mm too (ROMI's convention); a
+    ``comment units m`` header is honoured.
+    """
+    from plyfile import PlyData
+
+    try:
+        ply = PlyData.read(io.BytesIO(data))
+        v = ply["vertex"].data
+    except Exception as err:  # plyfile raises several types for corrupt input
+        raise InputDataError(f"{name} is not a readable PLY file ({err})") from None
+    scale = 1.0 if any(c.strip() == "units m" for c in ply.comments) else 0.001
+    names = v.dtype.names or ()
+    out: dict[str, NDArray] = {
+        "points": np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64) * scale
+    }
+    if {"nx", "ny", "nz"} <= set(names):
+        out["normals"] = np.stack([v["nx"], v["ny"], v["nz"]], axis=1).astype(np.float64)
+    for key in names:
+        if key not in ("x", "y", "z", "nx", "ny", "nz"):
+            out[key] = np.asarray(v[key])
+    return out
+
+
+def read_point_cloud(file: File) -> dict[str, NDArray]:
+    """Read a PLY point cloud of the store (see :func:`decode_point_cloud`)."""
+    return decode_point_cloud(file.read_raw(), name=str(file.path))
