@@ -68,6 +68,8 @@ __all__ = [
     "File",
     "FilesetWriter",
     "open_scan",
+    "import_scan",
+    "scan_summary",
     "MARKER_FILE_NAME",
     "IMAGES",
     "MASKS",
@@ -283,11 +285,9 @@ class Database:
         if self._lock_manager is None:
             from plantdb.commons.fsdb.lock import LockManager
 
-            logging.getLogger("plantdb").setLevel(logging.ERROR)
-            self._lock_manager = LockManager(str(self.path), default_timeout=_LOCK_TIMEOUT_S)
-            for name in list(logging.root.manager.loggerDict):
-                if name.startswith("plantdb"):
-                    logging.getLogger(name).setLevel(logging.ERROR)
+            # plantdb-commons logs INFO lines to standard output by default: keep it quiet.
+            self._lock_manager = LockManager(str(self.path), default_timeout=_LOCK_TIMEOUT_S,
+                                             log_level="ERROR")
         return self._lock_manager
 
 
@@ -625,3 +625,83 @@ def open_scan(scan_path: str | Path, *, create: bool = False) -> Scan:
         raise ScanNotFoundError(f"database folder '{scan_path.parent}' does not exist; check the path DB/SCAN_ID")
     db = Database(scan_path.parent)
     return db.get_scan(scan_path.name)
+
+
+def import_scan(source: str | Path, db_path: str | Path, scan_id: str) -> Scan:
+    """Copy a plantdb-layout scan folder into a database, atomically.
+
+    The source must hold ``files.json``; every file it lists must exist. The copy is made in a
+    hidden staging folder of the database and renamed into place, so an interrupted import leaves
+    no partial scan behind.
+
+    Parameters
+    ----------
+    source : str or Path
+        A scan folder in plantdb's layout (e.g. a ROMI or Plant3DImager scan).
+    db_path : str or Path
+        The database folder (created with its ``romidb`` marker if missing).
+    scan_id : str
+        Id of the new scan.
+
+    Raises
+    ------
+    ScanNotFoundError
+        ``source`` is not a folder or has no ``files.json``.
+    StoreError
+        ``files.json`` is corrupt or lists files that are missing.
+    ScanExistsError
+        ``scan_id`` exists already.
+    """
+    src = Path(source)
+    if not src.is_dir():
+        raise ScanNotFoundError(f"source scan '{src}' is not a folder; give the folder that holds files.json")
+    if not (src / _FILES_JSON).is_file():
+        raise ScanNotFoundError(
+            f"'{src}' is not a plantdb scan: it has no {_FILES_JSON}; give the scan folder itself"
+        )
+    structure = _read_json(src / _FILES_JSON, "scan index")
+    if not isinstance(structure, dict) or not isinstance(structure.get("filesets"), list):
+        raise StoreError(f"'{src / _FILES_JSON}' is not a plantdb files.json (no 'filesets' list)")
+    missing = [
+        f"{fs.get('id')}/{f.get('file')}"
+        for fs in structure["filesets"]
+        for f in fs.get("files", [])
+        if not (src / str(fs.get("id")) / str(f.get("file"))).is_file()
+    ]
+    if missing:
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise StoreError(
+            f"source scan '{src}' lists files that do not exist: {', '.join(missing[:3])}{more}; "
+            "repair its files.json or copy the missing files"
+        )
+    db = Database(db_path, create=True)
+    _check_id("scan", scan_id)
+    final = db.path / scan_id
+    if final.exists():
+        raise ScanExistsError(
+            f"scan '{scan_id}' already exists in database '{db.path}'; choose another id or delete '{final}'"
+        )
+    staging = db.path / f".import-{scan_id}-{uuid.uuid4().hex[:8]}"
+    try:
+        shutil.copytree(src, staging, copy_function=shutil.copy2)
+        for p in staging.rglob("*"):  # shared data may be read-only: make the copy writable
+            p.chmod(p.stat().st_mode | 0o200)
+        staging.chmod(staging.stat().st_mode | 0o200)
+        (staging / _METADATA_DIR).mkdir(exist_ok=True)
+        os.rename(staging, final)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return Scan(db, scan_id)
+
+
+def scan_summary(scan: Scan) -> dict:
+    """What ``leafprobe ls`` shows of a scan: its filesets, file counts and completed stages."""
+    filesets = {fs.id: len(fs.list_files()) for fs in scan.get_filesets()}
+    return {
+        "id": scan.id,
+        "images": filesets.get(IMAGES, 0),
+        "stages": [PRODUCED_BY[f] for f in STAGE_FILESETS if f in filesets and f != CAMERAS and f != MASKS],
+        "filesets": filesets,
+        "simulated": GROUND_TRUTH in filesets,
+    }
