@@ -7,8 +7,6 @@ module              commands
 ==================  ==========================================================
 ``_config.py``      ``config show``
 ``_store.py``       ``import``, ``ls``
-``_scan.py``        ``scan``
-``_demo.py``        ``demo``
 ==================  ==========================================================
 
 A command parses its options, loads the configuration, calls one library runner, draws progress
@@ -21,7 +19,7 @@ from __future__ import annotations
 from leafprobe.cli._app import app
 
 # Command modules register themselves on `app` when imported (order = order in --help).
-from leafprobe.cli import _config  # noqa: E402,F401
+from leafprobe.cli import _store, _config  # noqa: E402,F401
 
 __all__ = ["app", "run"]
 
