@@ -136,6 +136,49 @@ class IntrinsicsConfig(_Model):
         return CameraIntrinsics(**self.model_dump())
 
 
+class GimbalMotorsConfig(_Model):
+    """Stepper geometry of the Feather M0 pan/tilt firmware (used by the serial gimbal driver).
+
+    Motor steps per degree = steps_per_rev x microsteps x gear / 360; the driver keeps the
+    absolute position in these integer steps.
+    """
+
+    pan_steps_per_rev: int = Field(400, gt=0)
+    pan_microsteps: int = Field(1, gt=0)
+    pan_gear: float = Field(5.0, gt=0, description="motor revolutions per pan revolution")
+    tilt_steps_per_rev: int = Field(400, gt=0)
+    tilt_microsteps: int = Field(1, gt=0)
+    tilt_gear: float = Field(1.0, gt=0, description="motor revolutions per tilt revolution")
+    rpm: float = Field(30.0, gt=0, description="motor speed of the firmware, for move timeouts")
+    pan_homing: bool = Field(False, description="the firmware's HOME also homes pan (a pan switch)")
+
+
+class AmbitDeviceConfig(_Model):
+    """Per-device settings of the Ambit fluorescence sensor (used by the serial driver).
+
+    ``actinic_byte`` and ``actinic_umol`` are the calibration table of the actinic LED: segment
+    byte values (4-255; <= 3 is off) and the PAR each gives at the leaf, µmol m⁻² s⁻¹, increasing.
+    The default is a linear placeholder (about 20 µmol m⁻² s⁻¹ per byte): calibrate each device
+    against a PAR meter.
+    """
+
+    actinic_byte: tuple[int, ...] = (4, 255)
+    actinic_umol: tuple[float, ...] = (80.0, 5100.0)
+    tick_factor: float = Field(0.854, gt=0, description="sample period = tick_factor / f, s")
+    json_mode: bool = Field(False, description="use the openJII JSON envelope instead of the text console")
+
+    @model_validator(mode="after")
+    def _table(self) -> "AmbitDeviceConfig":
+        b, u = self.actinic_byte, self.actinic_umol
+        if len(b) != len(u) or len(b) < 2:
+            raise ValueError("actinic_byte and actinic_umol must have the same length (>= 2)")
+        if any(not 4 <= v <= 255 for v in b) or list(b) != sorted(set(b)):
+            raise ValueError(f"actinic_byte must increase strictly within [4, 255], got {list(b)}")
+        if any(v <= 0 for v in u) or list(u) != sorted(set(u)):
+            raise ValueError(f"actinic_umol must increase strictly and be > 0, got {list(u)}")
+        return self
+
+
 class RigConfig(_Model):
     """The robot: one backend per device, the workspace, the head kinematics, the camera."""
 
@@ -147,6 +190,8 @@ class RigConfig(_Model):
     kinematics: KinematicsConfig = Field(default_factory=KinematicsConfig)
     intrinsics: IntrinsicsConfig = Field(default_factory=IntrinsicsConfig)
     speed_m_s: float = Field(0.05, gt=0, description="default CNC feed, m/s")
+    gimbal_motors: GimbalMotorsConfig = Field(default_factory=GimbalMotorsConfig)
+    ambit_device: AmbitDeviceConfig = Field(default_factory=AmbitDeviceConfig)
 
     @property
     def simulated(self) -> bool:
@@ -177,33 +222,171 @@ class ScanPathConfig(_Model):
     rings: tuple[RingConfig, ...] = (RingConfig(z_m=0.0, views=40), RingConfig(z_m=-0.20, views=40))
     settle_s: float = Field(0.5, ge=0)
     plant_base_z_m: float = -0.315
+    carve_radius_m: float = Field(
+        0.15, gt=0, description="half side of the carving box around center_m (the plant keep-out radius)")
+    carve_top_m: float = Field(0.15, gt=0, description="top of the carving box above aim_m's z")
 
     @property
     def views(self) -> int:
         return sum(r.views for r in self.rings)
 
+    def with_views(self, views: int) -> "ScanPathConfig":
+        """The same path with ``views`` in total, shared between the rings in proportion."""
+        if views < len(self.rings):
+            raise ConfigError(f"--views must be at least the number of rings ({len(self.rings)}), got {views}")
+        total = self.views
+        counts = [max(1, round(views * r.views / total)) for r in self.rings]
+        counts[-1] = max(1, views - sum(counts[:-1]))
+        rings = tuple(r.model_copy(update={"views": c}) for r, c in zip(self.rings, counts))
+        return self.model_copy(update={"rings": rings})
+
 
 # ---------------------------------------------------------------------------- pipeline sections
 class ReconstructParams(_Model):
-    """Parameters of ``leafprobe reconstruct`` (owned by perception)."""
+    """Parameters of ``leafprobe reconstruct`` (owned by perception).
+
+    Masks: Excess Green on chromaticity above ``exg_threshold`` (or Otsu's per image with
+    ``threshold_mode = "otsu"``), pixels darker than ``dark_floor`` (R + G + B, 0..765) excluded,
+    blobs under ``min_blob_px`` removed, holes under ``max_hole_px`` filled, then a disk dilation of
+    ``dilation_px``; pixel sizes refer to the full-resolution image. Carving: a voxel is kept when
+    seen (in frame) by at least ``min_views`` views (default: ``min_views_fraction`` of the views
+    used) and at most ``tolerance`` of them see background. ``bbox_m`` (metres, CNC frame) fixes
+    the carving box; without it the box is found from the masks (``bbox = "auto"``) or taken from
+    the images fileset's ``workspace`` metadata (``bbox = "workspace"``).
+    """
 
     voxel_mm: float = Field(1.0, gt=0)
+    threshold_mode: Literal["fixed", "otsu"] = "fixed"
+    exg_threshold: float = Field(0.12, gt=-1, lt=2)
+    dark_floor: int = Field(45, ge=0, le=765)
+    min_blob_px: int = Field(30, ge=0)
+    max_hole_px: int = Field(400, ge=0)
+    dilation_px: int = Field(1, ge=0)
+    image_scale: float = Field(1.0, gt=0, le=1, description="downscale images before masking")
+    min_views: int | None = Field(None, ge=1)
+    min_views_fraction: float = Field(0.5, gt=0, le=1)
+    tolerance: int = Field(1, ge=0)
+    bbox: Literal["auto", "workspace"] = "auto"
+    bbox_m: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] | None = None
+    auto_bbox_voxel_mm: float = Field(4.0, gt=0)
+    bbox_margin_mm: float = Field(6.0, ge=0)
+    coarse_levels: int | None = Field(None, ge=0, le=8)
+    min_component_mm3: float = Field(30.0, ge=0)
+    max_memory_gb: float = Field(2.5, gt=0)
+    min_mask_px: int = Field(20, ge=1, description="a mask with fewer plant pixels is an error")
+    max_residual_mm: float = Field(5.0, gt=0, description="COLMAP views farther from the robot pose are excluded")
+
+    @model_validator(mode="after")
+    def _bbox_ordered(self) -> "ReconstructParams":
+        if self.bbox_m is not None:
+            for axis, (lo, hi) in zip("xyz", self.bbox_m):
+                if not lo < hi:
+                    raise ValueError(f"reconstruct.bbox_m {axis} must be [min, max] with min < max, got {[lo, hi]}")
+        return self
 
 
 class SegmentParams(_Model):
-    """Parameters of ``leafprobe segment`` (owned by perception)."""
+    """Parameters of ``leafprobe segment`` (owned by perception).
+
+    Features: λ-normalised eigen-features over ``scales`` nearest points (computed on seeds one
+    per ``seed_voxels`` voxels). Leaf/other: ``classifier = "model"`` (the shipped random forest,
+    or ``model_path``) or ``"rules"``; the leaf probability is averaged ``smoothing_iterations``
+    times over the seed kNN graph, then thresholded at ``leaf_threshold``. Instances: HDBSCAN on
+    at most ``hdbscan_max_points`` leaf samples, clusters of at least ``min_leaf_area_cm2``; merge
+    at ``merge_distance_mm`` / ``merge_angle_deg``; ``max_flatness`` (sqrt(λ3/λ2)) separates one
+    flat leaf from two. Targets: flags ``too_small`` below ``min_probe_area_cm2``,
+    ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
+    ``max_curl_ratio`` x width.
+    """
+
+    classifier: Literal["model", "rules"] = "model"
+    model_path: str | None = None
+    scales: tuple[int, int, int] = (30, 100, 300)
+    seed_voxels: float = Field(2.0, gt=0)
+    smoothing_iterations: int = Field(2, ge=0, le=20)
+    leaf_threshold: float = Field(0.5, gt=0, lt=1)
+    min_leaf_area_cm2: float = Field(1.0, gt=0)
+    hdbscan_max_points: int = Field(20000, ge=1000)
+    merge_distance_mm: float = Field(15.0, ge=0)
+    merge_angle_deg: float = Field(15.0, ge=0, le=90)
+    max_flatness: float = Field(0.35, gt=0, le=1)
+    min_probe_area_cm2: float = Field(4.0, ge=0)
+    max_thickness_ratio: float = Field(0.3, gt=0)
+    max_curl_ratio: float = Field(0.25, gt=0)
+    seed: int = 0
+
+    @field_validator("scales")
+    @classmethod
+    def _increasing(cls, v: tuple[int, int, int]) -> tuple[int, int, int]:
+        if not (3 <= v[0] < v[1] < v[2]):
+            raise ValueError(f"segment.scales must be increasing point counts >= 3, got {list(v)}")
+        return v
 
 
 class PlanParams(_Model):
-    """Parameters of ``leafprobe plan`` (owned by planning)."""
+    """Parameters of ``leafprobe plan`` (owned by planning; see ``leafprobe/planning/__init__.py``).
+
+    Positions are gimbal-centre positions, world (CNC) frame, metres.
+    """
+
+    keepout_center_m: tuple[float, float] | None = Field(
+        None, description="plant axis (x, y); default: the scan path's center_m")
+    keepout_radius_m: float = Field(0.15, gt=0, description="keep-out cylinder radius r_cyl")
+    keepout_z_m: tuple[float, float] = Field((-0.315, 0.0), description="keep-out (bottom, top)")
+    avoid_radius_m: float = Field(0.25, gt=0, description="avoidance circle radius r_avoid")
+    mid_raise_m: float = Field(0.03, ge=0, description="lift of the midpoint of a direct move")
+    waypoints_per_segment: int = Field(12, ge=10, le=12)
+    head_radius_m: float = Field(0.035, gt=0, description="sphere around the gimbal centre enclosing the head")
+    clearance_m: float = Field(0.01, ge=0, description="margin kept between that sphere and the plant")
+    photo_distance_m: float = Field(0.09, gt=0, description="stand-off of the photo pose")
+    photo_reference: Literal["lens", "gimbal"] = Field(
+        "lens", description="what photo_distance_m is measured to: the camera lens or the gimbal centre")
+    sensor_gap_m: float = Field(0.005, ge=0, le=0.005, description="sensor aperture to leaf distance")
+    approach_lead_m: float = Field(0.03, ge=0, description="straight lead-in along the approach direction")
+    approach_cone_deg: float = Field(30.0, ge=0, lt=90, description="cone of alternative photo directions")
+    target_exempt_radius_m: float = Field(
+        0.06, ge=0, description="on the last leg, occupancy within this distance of the target centroid is ignored")
+    check_step_m: float = Field(0.005, gt=0, description="sampling step of the clearance checks")
+    home_m: tuple[float, float, float] | None = Field((0.0, 0.0, 0.0), description="CNC start (and return) position; None: start at the first leaf")
+    return_home: bool = True
+    exact_order_max: int = Field(11, ge=1, le=13, description="largest leaf count ordered exactly")
+    accel_m_s2: float = Field(0.2, gt=0)
+    gimbal_speed_rad_s: float = Field(1.0, gt=0)
+    settle_s: float = Field(3.0, ge=0)
+    measure_s: float = Field(20.0, ge=0)
+    occupancy_cell_m: float = Field(0.004, gt=0, description="cell size of the clearance model")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "PlanParams":
+        if self.avoid_radius_m <= self.keepout_radius_m + self.head_radius_m:
+            raise ValueError(
+                f"plan.avoid_radius_m ({self.avoid_radius_m}) must exceed keepout_radius_m + head_radius_m "
+                f"({self.keepout_radius_m + self.head_radius_m:.3f}) so the avoidance circle clears the keep-out")
+        lo, hi = self.keepout_z_m
+        if not lo < hi:
+            raise ValueError(f"plan.keepout_z_m must be [bottom, top] with bottom < top, got {[lo, hi]}")
+        return self
 
 
 class ProbeParams(_Model):
     """Parameters of ``leafprobe probe`` (owned by acquisition)."""
 
+    protocol: str = Field("stress", description="built-in protocol name or a protocol TOML file")
+    locations: int = Field(5, ge=1, le=20, description="measurement points per leaf")
+    location_radius_m: float = Field(0.004, ge=0, le=0.02,
+                                     description="radius of the circle of locations around the target")
+    settle_s: float = Field(0.5, ge=0, description="pause before each photo and trace")
+
 
 class AnalyzeParams(_Model):
     """Parameters of ``leafprobe analyze`` (owned by fluorescence)."""
+
+    protocol: str | None = Field(
+        None, description="protocol for every trace (built-in name or TOML path); default: the one each trace names"
+    )
+    saturation_counts: float = Field(65535, gt=0, description="detector ceiling, counts (clipping flag)")
+    min_signal_counts: float = Field(300.0, ge=0, description="flash peak below this is flagged low_signal, counts")
+    outlier_z: float = Field(2.5, gt=0, description="robust z beyond which a leaf stands out in the plant summary")
 
 
 # ------------------------------------------------------------------------------------- top level

@@ -16,3 +16,44 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.fail(f"shared data folder {SHARED_DATA} is missing; it is laid beside the checkout")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def sim_scan(tmp_path_factory) -> Path:
+    """A simulated pilea scan (seed 0, 80 views at half resolution, 820 x 616), made once per
+    session. READ-ONLY: copy it (``shutil.copytree``) before writing into it."""
+    from leafprobe.testing import make_test_scan
+
+    return make_test_scan(tmp_path_factory.mktemp("sim_scan"), "pilea", 0, scale=0.5)
+
+
+@pytest.fixture(scope="session")
+def real_plant_subset(tmp_path_factory, shared_data) -> Path:
+    """A database holding 20 consecutive views (120 degrees of the circle) of romi-real_plant.
+
+    Returns the scan folder ``DB/real_plant_20``; read-only for tests (copy it to modify).
+    """
+    import json
+    import shutil
+
+    src = shared_data / "romi-real_plant"
+    db = tmp_path_factory.mktemp("colmap_db")
+    (db / "romidb").touch()
+    scan = db / "real_plant_20"
+    files = json.loads((src / "files.json").read_text())
+    images = next(fs for fs in files["filesets"] if fs["id"] == "images")
+    images["files"] = images["files"][:20]
+    (scan / "images").mkdir(parents=True)
+    (scan / "metadata" / "images").mkdir(parents=True)
+    for f in images["files"]:
+        shutil.copyfile(src / "images" / f["file"], scan / "images" / f["file"])
+        shutil.copyfile(src / "metadata" / "images" / f"{f['id']}.json", scan / "metadata" / "images" / f"{f['id']}.json")
+    shutil.copyfile(src / "metadata" / "images.json", scan / "metadata" / "images.json")
+    (scan / "files.json").write_text(json.dumps({"filesets": [images]}))
+    return scan
+
+
+@pytest.fixture(scope="session")
+def colmap_subset_workdir(tmp_path_factory) -> Path:
+    """A COLMAP work folder shared by the tests of one session (a model is computed once, reused)."""
+    return tmp_path_factory.mktemp("colmap_work")

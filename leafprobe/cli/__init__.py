@@ -7,6 +7,13 @@ module              commands
 ==================  ==========================================================
 ``_config.py``      ``config show``
 ``_store.py``       ``import``, ``ls``
+``_scan.py``        ``scan``
+``_node.py``        ``node registry``, ``node cnc``, ``node gimbal``
+``_fluorescence.py`` ``analyze``, ``trace simulate``, ``trace analyze``
+``_plan.py``         ``plan``
+``_segment.py``      ``segment``, ``evaluate``
+``_reconstruct.py``  ``reconstruct``
+``_calibrate.py``    ``calibrate``
 ==================  ==========================================================
 
 A command parses its options, loads the configuration, calls one library runner, draws progress
@@ -19,7 +26,7 @@ from __future__ import annotations
 from leafprobe.cli._app import app
 
 # Command modules register themselves on `app` when imported (order = order in --help).
-from leafprobe.cli import _store, _config  # noqa: E402,F401
+from leafprobe.cli import _store, _scan, _config, _node, _fluorescence, _segment, _plan, _calibrate, _reconstruct  # noqa: E402,F401
 
 __all__ = ["app", "run"]
 

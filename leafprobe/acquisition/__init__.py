@@ -1,0 +1,12 @@
+"""Acquisition sequences on the rig: the scan (views around the plant) and the probe (leaf
+measurements).
+
+``run_scan`` (``_scan.py``) takes the ~80 views of ``leafprobe scan``; ``probe`` (``_probe.py``)
+executes a measurement plan.
+"""
+
+from __future__ import annotations
+
+from leafprobe.acquisition._scan import ScanResult, acquire_scan, carving_workspace, run_scan, scan_views
+
+__all__ = ["run_scan", "acquire_scan", "scan_views", "carving_workspace", "ScanResult"]

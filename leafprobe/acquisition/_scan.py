@@ -1,0 +1,448 @@
+"""The scan sequence: views on rings around the plant, the gimbal aimed at it, settle, capture.
+
+Core (numpy, no devices): :func:`scan_views` orders the views (ROMI-like circles, one per ring;
+the ring nearest the start first, starting at its nearest view; successive rings run in opposite
+directions, so the pan never winds up more than one turn), :func:`carving_workspace` gives the
+carving box written with the images.
+
+Runner: :func:`run_scan` drives a :class:`~leafprobe.devices.factory.Rig` and writes, atomically
+(everything or nothing):
+
+- fileset ``images``: ``NNNNN_rgb.jpg``, per file ``approximate_pose`` [x mm, y mm, z mm, pan deg,
+  tilt deg] (the CNC position and the *device* angles read back after the move), ``channel``
+  ``"rgb"``, ``shot_id`` ``"NNNNN"``; fileset metadata ``channels`` and ``workspace`` (mm);
+- for a simulated scan (``twin`` given), fileset ``ground_truth``: ``leaves.json``, ``mesh.ply``,
+  ``NNNNN_leafid.png`` (16-bit, ``leaf_id + 1``, 0 = no leaf) and ``cameras.json``;
+- scan metadata ``leafprobe``: ``rig``, ``scan_path``, ``intrinsics``, ``kinematics``, ``views``,
+  and ``plant`` for a simulated scan.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from leafprobe.geometry import HeadKinematics, aim_angles, shortest_delta
+from leafprobe.io import encode_json
+from leafprobe.store import GROUND_TRUTH, IMAGES, Scan
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from leafprobe.config import Config, ScanPathConfig
+    from leafprobe.devices.factory import Rig
+    from leafprobe.sim.twin import DigitalTwin
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["run_scan", "acquire_scan", "scan_views", "carving_workspace", "ScanView", "ScanResult", "mesh_to_ply"]
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """One planned view: its ring, its index on the ring and the gimbal centre (metres)."""
+
+    ring: int
+    index: int
+    gimbal_centre_m: NDArray[np.float64]
+
+
+@dataclass
+class ScanResult:
+    """What :func:`run_scan` did.
+
+    Attributes
+    ----------
+    views : int
+        Pictures taken.
+    seconds : float
+        Wall-clock duration, seconds.
+    rig_seconds : float
+        Duration on the rig's clock (simulated time for a simulated rig), seconds.
+    path_m : float
+        Length of the CNC path between the views (from the first view), metres.
+    """
+
+    views: int
+    seconds: float
+    rig_seconds: float
+    path_m: float
+
+
+def scan_views(path: "ScanPathConfig", start_m: ArrayLike | None = None) -> list[ScanView]:
+    """The views of a scan path in acquisition order.
+
+    Parameters
+    ----------
+    path : ScanPathConfig
+        Rings (height, number of views, radius) around ``center_m``.
+    start_m : (3,) array_like, optional
+        Where the gimbal centre is before the scan (metres); default: above the first view of the
+        first ring.
+
+    Returns
+    -------
+    list of ScanView
+        Ring ``k`` has views at azimuths ``2 pi i / n_k`` (i = 0 .. n_k - 1) on a circle of its
+        radius at its height; the nearest ring to the start comes first, entered at its nearest
+        view; rings alternate between counter-clockwise and clockwise.
+    """
+    cx, cy = path.center_m
+    rings = []
+    for k, ring in enumerate(path.rings):
+        r = ring.radius_m if ring.radius_m is not None else path.radius_m
+        a = 2 * np.pi * np.arange(ring.views) / ring.views
+        pts = np.column_stack([cx + r * np.cos(a), cy + r * np.sin(a), np.full(ring.views, ring.z_m)])
+        rings.append((k, pts))
+    here = np.asarray(start_m, dtype=float) if start_m is not None else rings[0][1][0]
+    order: list[ScanView] = []
+    remaining = list(rings)
+    direction = 1
+    while remaining:
+        dists = [np.linalg.norm(pts - here, axis=1).min() for _, pts in remaining]
+        k, pts = remaining.pop(int(np.argmin(dists)))
+        first = int(np.argmin(np.linalg.norm(pts - here, axis=1)))
+        n = len(pts)
+        idx = [(first + direction * i) % n for i in range(n)]
+        order.extend(ScanView(k, i, pts[i].copy()) for i in idx)
+        here = pts[idx[-1]]
+        direction = -direction
+    return order
+
+
+def carving_workspace(path: "ScanPathConfig") -> dict[str, list[float]]:
+    """The carving box in mm, ROMI's ``workspace`` metadata: ``{"x": [min, max], "y": ..., "z": ...}``.
+
+    Derived from the configuration only (never from ground truth): ``center_m`` +- ``carve_radius_m``
+    in x and y; z from ``plant_base_z_m`` to ``aim_m`` z + ``carve_top_m``.
+    """
+    cx, cy = path.center_m
+    r = path.carve_radius_m
+    z0 = path.plant_base_z_m
+    z1 = max(path.aim_m[2] + path.carve_top_m, z0 + 0.01)
+    mm = lambda a, b: [round(a * 1000.0, 3), round(b * 1000.0, 3)]  # noqa: E731
+    return {"x": mm(cx - r, cx + r), "y": mm(cy - r, cy + r), "z": mm(z0, z1)}
+
+
+def mesh_to_ply(vertices_m: ArrayLike, faces: ArrayLike, leaf_id: ArrayLike, part: ArrayLike) -> bytes:
+    """Binary little-endian PLY of a labelled triangle mesh in mm (``comment units mm``).
+
+    Vertices ``x, y, z`` (float32, mm); faces ``vertex_indices`` (list uchar int) with int32
+    ``leaf_id`` (-1 for stem, pot and soil) and uchar ``part``
+    (:class:`~leafprobe.sim.plants.Part`). Written with numpy in one block (plyfile writes list
+    properties row by row, ~100x slower); plyfile reads it (a test checks).
+    """
+    v = (np.asarray(vertices_m, dtype=float) * 1000.0).astype("<f4")
+    f = np.asarray(faces)
+    face = np.empty(len(f), dtype=[("n", "u1"), ("vertex_indices", "<i4", (3,)), ("leaf_id", "<i4"), ("part", "u1")])
+    face["n"] = 3
+    face["vertex_indices"] = f
+    face["leaf_id"] = np.asarray(leaf_id)
+    face["part"] = np.asarray(part)
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment units mm\n"
+        "comment leafprobe digital twin ground truth\n"
+        f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(f)}\nproperty list uchar int vertex_indices\nproperty int leaf_id\n"
+        "property uchar part\nend_header\n"
+    )
+    return header.encode("ascii") + np.ascontiguousarray(v).tobytes() + face.tobytes()
+
+
+def _pose_matches(a, b) -> bool:
+    return bool(np.allclose(a.rotation, b.rotation, atol=1e-9) and np.allclose(a.translation, b.translation, atol=1e-9))
+
+
+def run_scan(
+    scan: Scan,
+    rig: "Rig",
+    path: "ScanPathConfig",
+    *,
+    kinematics: HeadKinematics | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    twin: "DigitalTwin | None" = None,
+    plant_info: dict | None = None,
+) -> ScanResult:
+    """Acquire the views of ``path`` with a connected ``rig`` and write them into ``scan``.
+
+    Parameters
+    ----------
+    scan : Scan
+        Destination; filesets ``images`` (and ``ground_truth``) are replaced atomically.
+    rig : Rig
+        Connected devices (``with open_rig(...) as rig``); the gimbal and CNC are homed here.
+    path : ScanPathConfig
+        Rings, aim point, settle time.
+    kinematics : HeadKinematics, optional
+        Head model (default: ``rig.kinematics``).
+    progress : callable, optional
+        ``progress(done, total)`` after each view.
+    twin : DigitalTwin, optional
+        For a simulated scan: writes the ground truth.
+    plant_info : dict, optional
+        Stored as ``leafprobe.plant`` in the scan metadata (simulated scans: kind, seed, leaves).
+
+    Returns
+    -------
+    ScanResult
+
+    Raises
+    ------
+    DeviceError
+        A device failed; nothing is written (the filesets keep their previous state).
+    WorkspaceLimitError
+        A view lies outside the CNC workspace (checked before anything moves).
+    """
+    kin = kinematics if kinematics is not None else rig.kinematics
+    t_wall = time.perf_counter()
+    t_rig = rig.clock.time()
+    views_plan = scan_views(path, kin.gimbal_centre(np.zeros(3)))
+    cnc_targets = np.array([kin.cnc_position(v.gimbal_centre_m) for v in views_plan])
+    # refuse the whole path before anything moves
+    ws = rig.cnc.workspace
+    outside = ~ws.contains(cnc_targets)
+    if np.any(outside):
+        from leafprobe.errors import WorkspaceLimitError
+
+        bad = cnc_targets[outside][0]
+        raise WorkspaceLimitError(
+            f"scan view at {np.round(bad, 4).tolist()} m lies outside the CNC workspace "
+            f"{ws.bounds.tolist()} m; reduce scan.radius_m or move scan.center_m"
+        )
+    rig.cnc.home()
+    rig.gimbal.home()
+    # re-plan from where homing left the head
+    views_plan = scan_views(path, kin.gimbal_centre(rig.cnc.get_position()))
+    total = len(views_plan)
+    aim = np.asarray(path.aim_m, dtype=float)
+    intr = rig.camera.intrinsics
+    workspace = carving_workspace(path)
+    cameras: dict[str, dict] = {}
+    pan_prev = 0.0
+    path_m = 0.0
+    prev_pos = None
+    if progress is not None:
+        progress(0, total)
+    images_md = {"channels": ["rgb"], "workspace": workspace}
+    with scan.write_fileset(IMAGES, metadata=images_md) as img_w:
+        gt_ctx = scan.write_fileset(GROUND_TRUTH, metadata={"leaf_id_encoding": "uint16 png: leaf_id + 1, 0 = no leaf"}) \
+            if twin is not None else None
+        gt_w = gt_ctx.__enter__() if gt_ctx is not None else None
+        try:
+            for i, view in enumerate(views_plan):
+                target = kin.cnc_position(view.gimbal_centre_m)
+                rig.cnc.move_to(target)
+                pos = rig.cnc.get_position()
+                if prev_pos is not None:
+                    path_m += float(np.linalg.norm(pos - prev_pos))
+                prev_pos = pos
+                pan_w, tilt_w = aim_angles(kin.gimbal_centre(pos), aim)
+                pan_d, tilt_d = kin.device_angles(pan_w, tilt_w)
+                pan_d = pan_prev + shortest_delta(pan_prev, pan_d)  # no jump at +-pi
+                rig.gimbal.move_to(pan_d, tilt_d)
+                pan_prev = pan_d
+                rig.clock.sleep(path.settle_s)
+                jpeg = rig.camera.grab_jpeg()
+                pos = rig.cnc.get_position()
+                pan_r, tilt_r = rig.gimbal.get_position()
+                shot = f"{i:05d}"
+                md = {
+                    "approximate_pose": [float(pos[0] * 1000), float(pos[1] * 1000), float(pos[2] * 1000),
+                                         math.degrees(pan_r), math.degrees(tilt_r)],
+                    "channel": "rgb",
+                    "shot_id": shot,
+                }
+                img_w.write_raw(f"{shot}_rgb", jpeg, "jpg", metadata=md)
+                if gt_w is not None:
+                    pose = kin.camera_pose(pos, pan_r, tilt_r)
+                    last = twin.last_render
+                    if last is None or not _pose_matches(last.pose, pose):
+                        last = twin.render(pose, noise=False)
+                    from leafprobe.sim.render import encode_leaf_id_png
+
+                    gt_w.write_raw(f"{shot}_leafid", encode_leaf_id_png(last.leaf_id), "png",
+                                   metadata={"shot_id": shot, "image_id": f"{shot}_rgb"})
+                    cameras[f"{shot}_rgb"] = {
+                        "rotmat": last.pose.rotation.tolist(),
+                        "tvec": (last.pose.translation * 1000.0).tolist(),
+                        "tvec_m": last.pose.translation.tolist(),
+                        "centre_m": last.pose.centre.tolist(),
+                    }
+                if progress is not None:
+                    progress(i + 1, total)
+            if gt_w is not None:
+                plant = twin.plant
+                gt_w.write_raw("leaves", encode_json([leaf.to_json() for leaf in plant.leaves]), "json")
+                gt_w.write_raw("mesh", mesh_to_ply(plant.mesh.vertices, plant.mesh.faces, plant.face_leaf_id,
+                                                    plant.face_part), "ply")
+                gt_w.write_raw("cameras", encode_json({
+                    "intrinsics": intr.to_colmap(),
+                    "convention": "world-to-camera (OpenCV/COLMAP); tvec in mm, tvec_m in metres",
+                    "cameras": cameras,
+                }), "json")
+                gt_w.set_metadata({"plant": plant_info or {"kind": plant.kind, "seed": plant.seed,
+                                                           "leaves": len(plant.leaves)}})
+        except BaseException as err:
+            if gt_ctx is not None:
+                gt_ctx.__exit__(type(err), err, err.__traceback__)
+            raise
+        else:
+            if gt_ctx is not None:
+                gt_ctx.__exit__(None, None, None)
+    rig_cfg = rig.config.model_dump(mode="json") if rig.config is not None else None
+    from leafprobe.config import KinematicsConfig
+
+    kin_md = {
+        "mount_offset_m": list(kin.mount_offset_m), "optic_offset_m": kin.optic_offset_m,
+        "pan_zero_deg": math.degrees(kin.pan_zero_rad), "pan_sign": kin.pan_sign,
+        "tilt_zero_deg": math.degrees(kin.tilt_zero_rad), "camera_roll_deg": math.degrees(kin.camera_roll_rad),
+    }
+    KinematicsConfig.model_validate(kin_md)  # same keys as the config section
+    meta = {
+        "rig": rig_cfg,
+        "scan_path": path.model_dump(mode="json"),
+        "intrinsics": intr.to_colmap(),
+        "kinematics": kin_md,
+        "views": total,
+        "simulated": twin is not None,
+    }
+    if twin is not None:
+        meta["plant"] = plant_info or {"kind": twin.plant.kind, "seed": twin.plant.seed,
+                                       "leaves": len(twin.plant.leaves)}
+    scan.set_metadata("leafprobe", meta)
+    return ScanResult(views=total, seconds=time.perf_counter() - t_wall, rig_seconds=rig.clock.time() - t_rig,
+                      path_m=path_m)
+
+
+def acquire_scan(
+    scan_path: "str | Path",
+    config: "Config",
+    *,
+    plant: str | None = None,
+    seed: int = 0,
+    leaves: int | None = None,
+    views: int | None = None,
+    scale: float = 1.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Create scan ``DB/SCAN_ID`` and acquire it on the configured rig (what ``leafprobe scan`` does).
+
+    On a rig whose camera is simulated, a digital twin of a generated plant (``plant``, default
+    ``"pilea"``; ``seed``, ``leaves``) is built first and the ground truth written too. Every
+    argument is checked before the scan folder is created; if the acquisition fails, the new
+    scan folder is removed again, so no half-written scan is left behind.
+
+    Parameters
+    ----------
+    scan_path : str or Path
+        ``DB/SCAN_ID``; the database is created if needed, the scan must not exist.
+    config : Config
+        The effective configuration (rig, scan path).
+    plant : {"pilea", "chenopodium"}, optional
+        Plant of the digital twin (simulated camera only).
+    seed : int
+        Seed of the plant (and of the sensor noise).
+    leaves : int, optional
+        Leaf count of the plant.
+    views : int, optional
+        Total number of views, shared between the rings (default: the configured path's).
+    scale : float
+        Image scale of the simulated camera (intrinsics scaled with it), e.g. 0.5 for tests.
+    progress : callable, optional
+        ``progress(done, total)``.
+
+    Returns
+    -------
+    dict
+        ``scan`` (path), ``views``, ``seconds``, ``rig_seconds``, ``path_m``, ``width``,
+        ``height``, ``simulated``, and for a simulated scan ``plant``, ``seed``, ``leaves``.
+
+    Raises
+    ------
+    ConfigError
+        Unknown plant type, bad leaf or view count, ``--plant`` on a rig without a simulated camera.
+    ScanExistsError
+        The scan exists already.
+    StoreError
+        The database cannot be created or written.
+    DeviceError
+        A device failed during the acquisition (the new scan is removed).
+    """
+    import shutil
+    from pathlib import Path
+
+    from leafprobe.devices.factory import open_rig
+    from leafprobe.errors import ConfigError, InputDataError, ScanExistsError
+    from leafprobe.sim.plants import PLANT_KINDS
+    from leafprobe.store import MARKER_FILE_NAME, Database
+
+    scan_path = Path(scan_path)
+    if not scan_path.name:
+        raise InputDataError(f"'{scan_path}' does not name a scan; give DB/SCAN_ID")
+    simulated_camera = config.rig.camera.backend == "sim"
+    if plant is not None and plant not in PLANT_KINDS:
+        raise ConfigError(f"unknown plant type {plant!r}; use --plant {' or --plant '.join(PLANT_KINDS)}")
+    if plant is not None and not simulated_camera:
+        raise ConfigError("--plant only applies to a simulated camera; the configured rig.camera is "
+                          f"{config.rig.camera.backend!r}")
+    path = config.scan
+    if views is not None:
+        if views < 1:
+            raise ConfigError(f"--views must be positive, got {views}")
+        path = path.with_views(int(views))
+    if scan_path.exists():
+        raise ScanExistsError(
+            f"scan '{scan_path.name}' already exists in database '{scan_path.parent}'; choose another id "
+            f"or delete '{scan_path}'"
+        )
+    twin = None
+    kind = plant or "pilea"
+    if simulated_camera:
+        from leafprobe.sim.twin import DigitalTwin
+
+        twin = DigitalTwin.from_config(config.model_copy(update={"scan": path}), plant=kind, seed=seed,
+                                       leaves=leaves, scale=scale)
+    rig = open_rig(config.rig, twin=twin, fluorometer=False)
+    db_dir = scan_path.parent
+    new_dir = not db_dir.exists()
+    new_db = not (db_dir / MARKER_FILE_NAME).is_file()
+    db = Database(db_dir, create=True)
+    try:
+        scan = db.create_scan(scan_path.name)
+        try:
+            with rig:
+                info = {"kind": kind, "seed": int(seed), "leaves": len(twin.plant.leaves)} if twin else None
+                result = run_scan(scan, rig, path, progress=progress, twin=twin, plant_info=info)
+        except BaseException:
+            shutil.rmtree(scan.path, ignore_errors=True)
+            raise
+    except BaseException:
+        if new_db:  # leave the folder as it was found
+            with contextlib.suppress(OSError):
+                (db_dir / MARKER_FILE_NAME).unlink()
+            shutil.rmtree(db_dir / ".locks", ignore_errors=True)
+            if new_dir:
+                with contextlib.suppress(OSError):
+                    db_dir.rmdir()
+        raise
+    out = {
+        "scan": str(scan.path),
+        "views": result.views,
+        "seconds": round(result.seconds, 3),
+        "rig_seconds": round(result.rig_seconds, 3),
+        "path_m": round(result.path_m, 4),
+        "width": rig.camera.intrinsics.width,
+        "height": rig.camera.intrinsics.height,
+        "simulated": twin is not None,
+    }
+    if twin is not None:
+        out.update({"plant": kind, "seed": int(seed), "leaves": len(twin.plant.leaves)})
+    return out

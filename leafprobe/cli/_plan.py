@@ -1,0 +1,53 @@
+"""``leafprobe plan``: leaf poses, collision-free paths and the leaf order of a scan."""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated
+
+import typer
+
+from leafprobe.cli._app import ConfigOption, JsonOption, ScanArg, app, emit_json, get_config
+from leafprobe.store import LEAVES, open_scan
+
+
+class _Order(str, Enum):
+    optimal = "optimal"
+    baseline = "baseline"
+    azimuth = "azimuth"
+
+
+@app.command("plan")
+def plan_cmd(
+    scan: ScanArg,
+    order: Annotated[_Order, typer.Option("--order", help="Leaf order: optimal (least travel), baseline "
+                                          "(leaf ids) or azimuth (around the plant).")] = _Order.optimal,
+    plot: Annotated[bool, typer.Option("--plot", help="Also write plan.png (top and side views).")] = False,
+    leaves_from: Annotated[str, typer.Option("--leaves-from", help="Fileset holding leaves.json "
+                                             "(ground_truth: plan from a simulated scan's truth).")] = LEAVES,
+    config: ConfigOption = None,
+    json_: JsonOption = False,
+) -> None:  # numpydoc ignore=PR01
+    """Plan photo and sensor poses for every leaf and the collision-free moves between them."""
+    from leafprobe.planning import plan
+
+    cfg = get_config(config)
+    s = open_scan(scan)
+    result = plan(s, cfg.plan, cfg.rig, order=order.value, plot=plot, leaves_from=leaves_from)
+    summary = {
+        "scan": str(s.path),
+        "targets": [t["leaf_id"] for t in result["targets"]],
+        "unreachable": [{"leaf_id": u["leaf_id"], "reason": u["reason"]} for u in result["unreachable"]],
+        "segments": len(result["segments"]),
+        "path_length_m": result["path_length_m"],
+        "estimated_seconds": result["estimated_seconds"],
+        "min_clearance_mm": result["min_clearance_mm"],
+    }
+    if json_:
+        emit_json(summary)
+        return
+    typer.echo(f"planned {len(result['targets'])} leaves ({len(result['segments'])} moves, "
+               f"{result['path_length_m']:.2f} m, about {result['estimated_seconds'] / 60:.1f} min) "
+               f"into {s.path / 'plan' / 'plan.json'}")
+    for u in result["unreachable"]:
+        typer.echo(f"  unreachable: {u['message']}", err=True)

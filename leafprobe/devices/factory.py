@@ -1,0 +1,240 @@
+"""Device factory: the only code that branches on a device's ``backend``.
+
+``open_cnc``, ``open_gimbal``, ``open_camera`` and ``open_fluorometer`` build (but do not connect)
+one device from the rig configuration; :func:`open_rig` builds the whole rig as a :class:`Rig`,
+which connects every device on ``with`` and closes them on exit.
+
+=============  ========================  =================================================
+device         backend                   class
+=============  ========================  =================================================
+cnc            ``sim``                   :class:`leafprobe.devices.cnc.sim.SimCNC`
+cnc            ``serial``                ``leafprobe.devices.cnc.grbl.GrblCNC``
+cnc            ``rcom``                  ``leafprobe.devices.cnc.rcom.RcomCNC``
+gimbal         ``sim``                   :class:`leafprobe.devices.gimbal.sim.SimGimbal`
+gimbal         ``serial``                ``leafprobe.devices.gimbal.feather.FeatherGimbal``
+gimbal         ``rcom``                  ``leafprobe.devices.gimbal.rcom.RcomGimbal``
+camera         ``sim``                   :class:`leafprobe.devices.camera.sim.SimCamera`
+camera         ``picamera2``             ``leafprobe.devices.camera.picamera.PiCamera``
+camera         ``rcom``                  ``leafprobe.devices.camera.rcom.RcomCamera``
+ambit          ``sim``                   ``leafprobe.devices.ambit.sim.SimFluorometer``
+ambit          ``serial``                ``leafprobe.devices.ambit.serial.AmbitSensor``
+ambit          ``rcom``                  ``leafprobe.devices.ambit.rcom.RcomFluorometer``
+=============  ========================  =================================================
+
+Real backends are imported lazily and built with ``Cls.from_config(backend_config, rig_config)``;
+simulated ones get the shared :class:`~leafprobe.sim.twin.DigitalTwin` as well. When a simulated
+device needs a twin and none is given, a default one is made (``pilea``, seed 0).
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from leafprobe.clock import Clock, RealClock
+from leafprobe.errors import ConfigError
+from leafprobe.geometry import CameraIntrinsics, HeadKinematics
+
+if TYPE_CHECKING:
+    from leafprobe.config import RigConfig
+    from leafprobe.devices.ambit.base import Fluorometer
+    from leafprobe.devices.camera.base import Camera
+    from leafprobe.devices.cnc.base import CNC
+    from leafprobe.devices.gimbal.base import Gimbal
+    from leafprobe.sim.twin import DigitalTwin
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["Rig", "open_rig", "open_cnc", "open_gimbal", "open_camera", "open_fluorometer", "default_twin"]
+
+_BACKENDS: dict[str, dict[str, tuple[str, str]]] = {
+    "cnc": {
+        "sim": ("leafprobe.devices.cnc.sim", "SimCNC"),
+        "serial": ("leafprobe.devices.cnc.grbl", "GrblCNC"),
+        "rcom": ("leafprobe.devices.cnc.rcom", "RcomCNC"),
+    },
+    "gimbal": {
+        "sim": ("leafprobe.devices.gimbal.sim", "SimGimbal"),
+        "serial": ("leafprobe.devices.gimbal.feather", "FeatherGimbal"),
+        "rcom": ("leafprobe.devices.gimbal.rcom", "RcomGimbal"),
+    },
+    "camera": {
+        "sim": ("leafprobe.devices.camera.sim", "SimCamera"),
+        "picamera2": ("leafprobe.devices.camera.picamera", "PiCamera"),
+        "rcom": ("leafprobe.devices.camera.rcom", "RcomCamera"),
+    },
+    "ambit": {
+        "sim": ("leafprobe.devices.ambit.sim", "SimFluorometer"),
+        "serial": ("leafprobe.devices.ambit.serial", "AmbitSensor"),
+        "rcom": ("leafprobe.devices.ambit.rcom", "RcomFluorometer"),
+    },
+}
+
+
+def _load(device: str, backend: str) -> type:
+    try:
+        module_name, cls_name = _BACKENDS[device][backend]
+    except KeyError:
+        allowed = ", ".join(_BACKENDS.get(device, {}))
+        raise ConfigError(f"rig.{device}.backend {backend!r} is not supported; use one of {allowed}") from None
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as err:
+        if err.name and (module_name == err.name or module_name.startswith(err.name + ".")):
+            raise ConfigError(
+                f"rig.{device}.backend {backend!r} needs {module_name}, which this installation lacks; "
+                f"choose another backend for rig.{device}"
+            ) from None
+        raise ConfigError(
+            f"rig.{device}.backend {backend!r} needs the Python package {err.name!r}; install it "
+            f"or choose another backend for rig.{device}"
+        ) from None
+    try:
+        return getattr(module, cls_name)
+    except AttributeError:
+        raise ConfigError(f"{module_name} has no {cls_name}; rig.{device}.backend {backend!r} is unavailable") from None
+
+
+def default_twin(rig_config: "RigConfig", *, clock: Clock | None = None) -> "DigitalTwin":
+    """The twin simulated devices use when none is given: pilea, seed 0, default scan path."""
+    from leafprobe.config import Config
+    from leafprobe.sim.twin import DigitalTwin
+
+    return DigitalTwin.from_config(Config(rig=rig_config), plant="pilea", seed=0, clock=clock)
+
+
+def _build(device: str, rig_config: "RigConfig", twin: "DigitalTwin | None") -> Any:
+    backend_config = getattr(rig_config, device)
+    cls = _load(device, backend_config.backend)
+    if backend_config.backend == "sim":
+        if twin is None and device in ("camera", "ambit"):
+            twin = default_twin(rig_config)
+        return cls.from_config(backend_config, rig_config, twin=twin)
+    return cls.from_config(backend_config, rig_config)
+
+
+def open_cnc(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "CNC":
+    """The configured CNC (not yet connected).
+
+    Raises
+    ------
+    ConfigError
+        Unknown backend, or its driver module is not installed.
+    """
+    return _build("cnc", rig_config, twin)
+
+
+def open_gimbal(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Gimbal":
+    """The configured gimbal (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    return _build("gimbal", rig_config, twin)
+
+
+def open_camera(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Camera":
+    """The configured camera (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    return _build("camera", rig_config, twin)
+
+
+def open_fluorometer(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Fluorometer":
+    """The configured fluorometer (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    return _build("ambit", rig_config, twin)
+
+
+@dataclass
+class Rig:
+    """The robot's devices, built from a :class:`~leafprobe.config.RigConfig`.
+
+    ``with rig:`` connects every device (in the order cnc, gimbal, camera, ambit) and closes the
+    connected ones on exit, even after an error.
+
+    Attributes
+    ----------
+    cnc, gimbal, camera : CNC, Gimbal, Camera
+    ambit : Fluorometer or None
+        The fluorescence sensor (``None`` when not opened, e.g. for a scan).
+    kinematics : HeadKinematics
+    intrinsics : CameraIntrinsics
+        The rig's nominal camera intrinsics (the camera's own ``intrinsics`` may be scaled).
+    clock : Clock
+        The clock sequences use for waits (the twin's for a simulated rig).
+    twin : DigitalTwin or None
+        The digital twin shared by the simulated devices.
+    config : RigConfig
+    """
+
+    cnc: "CNC"
+    gimbal: "Gimbal"
+    camera: "Camera"
+    ambit: "Fluorometer | None"
+    kinematics: HeadKinematics
+    intrinsics: CameraIntrinsics
+    clock: Clock
+    twin: "DigitalTwin | None" = None
+    config: "RigConfig | None" = None
+    _open: list = field(default_factory=list, repr=False)
+
+    @property
+    def fluorometer(self) -> "Fluorometer | None":
+        """Alias of :attr:`ambit`."""
+        return self.ambit
+
+    @property
+    def devices(self) -> list:
+        return [d for d in (self.cnc, self.gimbal, self.camera, self.ambit) if d is not None]
+
+    def connect(self) -> None:
+        """Connect every device; on a failure close those already connected and re-raise."""
+        try:
+            for d in self.devices:
+                d.connect()
+                self._open.append(d)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close the devices this rig connected (reverse order); errors are logged, not raised."""
+        while self._open:
+            d = self._open.pop()
+            try:
+                d.close()
+            except Exception as err:  # closing must not hide the original error
+                logger.warning("closing %s failed: %s", getattr(d, "name", d), err)
+
+    def __enter__(self) -> "Rig":
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_rig(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None, fluorometer: bool = True) -> Rig:
+    """Build every device of the rig (not yet connected; use ``with open_rig(...) as rig``).
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+    twin : DigitalTwin, optional
+        Shared by the simulated devices; default: :func:`default_twin` when any device is
+        simulated.
+    fluorometer : bool
+        Also open the fluorescence sensor (``ambit``).
+
+    Raises
+    ------
+    ConfigError
+        A backend is unknown or its driver is not installed.
+    """
+    devices = ("cnc", "gimbal", "camera") + (("ambit",) if fluorometer else ())
+    if twin is None and any(getattr(rig_config, d).backend == "sim" for d in devices):
+        twin = default_twin(rig_config)
+    cnc = open_cnc(rig_config, twin=twin)
+    gimbal = open_gimbal(rig_config, twin=twin)
+    camera = open_camera(rig_config, twin=twin)
+    ambit = open_fluorometer(rig_config, twin=twin) if fluorometer else None
+    clock: Clock = twin.clock if twin is not None and rig_config.cnc.backend == "sim" else RealClock()
+    return Rig(cnc=cnc, gimbal=gimbal, camera=camera, ambit=ambit,
+               kinematics=rig_config.kinematics.to_kinematics(),
+               intrinsics=rig_config.intrinsics.to_intrinsics(), clock=clock, twin=twin, config=rig_config)

@@ -1,0 +1,406 @@
+"""Analysis of one trace (:func:`analyze_trace`) and the ``analyze`` stage runner (:func:`analyze`).
+
+:func:`analyze_trace` resolves the protocol's windows on the trace
+(:mod:`~leafprobe.fluorescence._parameters`), refuses unusable traces and flags doubtful windows
+(:mod:`~leafprobe.fluorescence._flags`), computes the parameters the protocol defines, the stress
+ratio (:mod:`~leafprobe.fluorescence._stress`) and the light-response curve
+(:mod:`~leafprobe.fluorescence._light_curve`).
+
+:func:`analyze` reads the scan's ``measurements`` fileset (trace files ``leaf<ID>_loc<K>`` in
+``leafprobe.trace/1`` JSON, per-file metadata ``leaf_id``, ``location``, ``protocol``,
+``gap_mm``), analyses every trace, aggregates per leaf and per plant
+(:mod:`~leafprobe.fluorescence._aggregate`) and writes ``analysis.json`` into fileset
+``analysis``. The layout is in ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from leafprobe.errors import FilesetMissingError, InputDataError, LeafprobeError, ProtocolError, TraceError
+from leafprobe.fluorescence import _parameters as P
+from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant
+from leafprobe.fluorescence._flags import PLAUSIBLE, check_trace, rise_over
+from leafprobe.fluorescence._light_curve import MODELS, fit_light_curve
+from leafprobe.fluorescence._protocols import FluorescenceProtocol, builtin_protocols, load_protocol
+from leafprobe.fluorescence._stress import stress_ratio
+from leafprobe.fluorescence._trace import SATURATION_COUNTS, Trace
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["TraceAnalysis", "analyze_trace", "resolve_protocol", "analyze", "MEASUREMENT_FILE_RE",
+           "ANALYSIS_SCHEMA"]
+
+#: File ids of trace files in the ``measurements`` fileset.
+MEASUREMENT_FILE_RE = re.compile(r"^leaf(?P<leaf>[A-Za-z0-9\-]+)_loc(?P<loc>\d+)$")
+#: Schema tag of ``analysis.json``.
+ANALYSIS_SCHEMA = "leafprobe.analysis/1"
+
+#: Windows each parameter depends on (a parameter is None when one of them is unusable).
+_DEPENDS: dict[str, tuple[str, ...]] = {
+    "fo": ("fo",),
+    "fm": ("fm",),
+    "fv_fm": ("fo", "fm"),
+    "fs": ("fs",),
+    "fm_prime": ("fm_prime",),
+    "phi_psii": ("fs", "fm_prime"),
+    "retr": ("fs", "fm_prime"),
+    "npq": ("fm", "fm_prime"),
+    "fo_prime": ("fo", "fm", "fm_prime"),
+    "fvp_fmp": ("fo", "fm", "fm_prime"),
+    "npq_t": ("fo", "fm", "fm_prime"),
+    "qp": ("fo", "fm", "fs", "fm_prime"),
+    "ql": ("fo", "fm", "fs", "fm_prime"),
+    "stress_ratio": ("fo", "fm", "f_post1"),
+    "f_post1": ("f_post1",),
+    "f_dark": ("f_dark",),
+}
+
+
+@dataclass
+class TraceAnalysis:
+    """Result of :func:`analyze_trace`.
+
+    Attributes
+    ----------
+    protocol : str
+        Protocol name.
+    parameters : dict of str to float or None
+        Parameters the protocol defines (names ``fo``, ``fm``, ``fv_fm``, ``fs``, ``fm_prime``,
+        ``phi_psii``, ``npq``, ``fo_prime``, ``fvp_fmp``, ``npq_t``, ``qp``, ``ql``, ``retr``,
+        ``stress_ratio``, ``f_post1``, ``f_dark``, ``lc_alpha``, ``lc_pmax``, ``lc_ik``,
+        ``lc_beta``); ``None`` where a window is unusable (see ``flags``). F values in counts.
+    windows : dict of str to dict
+        Each window's phase, time span (s), number of samples, statistic and value.
+    flags : list of str
+        Quality flags (see :mod:`leafprobe.fluorescence._flags`).
+    light_curve : dict or None
+        Points (intensity µmol m⁻² s⁻¹, mean F per pulse, response F̄/Fo - 1) and the fits.
+    """
+
+    protocol: str
+    parameters: dict[str, float | None]
+    windows: dict[str, dict]
+    flags: list[str]
+    light_curve: dict | None = None
+    light_curve_fits: dict = field(default_factory=dict, repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "protocol": self.protocol,
+            "parameters": dict(self.parameters),
+            "flags": list(self.flags),
+            "windows": self.windows,
+            "light_curve": self.light_curve,
+        }
+
+
+def resolve_protocol(trace: Trace, protocol: FluorescenceProtocol | str | None = None) -> FluorescenceProtocol:
+    """The protocol to analyse ``trace`` with: the argument, else the trace's embedded
+    ``protocol_spec``, else the built-in protocol named by ``trace.protocol``.
+
+    Raises
+    ------
+    ProtocolError
+        No protocol can be found.
+    """
+    if protocol is not None:
+        return load_protocol(protocol)
+    spec = trace.metadata.get("protocol_spec")
+    if isinstance(spec, dict):
+        return FluorescenceProtocol.from_dict(spec, source="trace metadata 'protocol_spec'")
+    if trace.protocol in builtin_protocols():
+        return load_protocol(trace.protocol)
+    raise ProtocolError(
+        f"the trace does not say which protocol produced it (protocol {trace.protocol!r}); give one "
+        f"({', '.join(builtin_protocols())} or a .toml file)"
+    )
+
+
+def _clean(v: float) -> float | None:
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+def analyze_trace(trace: Trace, protocol: FluorescenceProtocol | str | None = None, *,
+                  saturation_counts: float = SATURATION_COUNTS, min_signal_counts: float = 300.0,
+                  light_curve_models: tuple[str, ...] = MODELS) -> TraceAnalysis:
+    """Compute the fluorescence parameters of one raw trace.
+
+    Parameters
+    ----------
+    trace : Trace
+        The raw trace (counts).
+    protocol : FluorescenceProtocol or str, optional
+        The protocol; default: see :func:`resolve_protocol`.
+    saturation_counts : float
+        Detector ceiling; samples at or above it are clipped.
+    min_signal_counts : float
+        Below this flash peak (or trace maximum) the trace is flagged ``low_signal``.
+    light_curve_models : tuple of str
+        Models fitted to a light curve (``"platt"``, ``"eilers-peeters"``).
+
+    Returns
+    -------
+    TraceAnalysis
+
+    Raises
+    ------
+    TraceError
+        NaN samples, a constant (all-zero) trace, or a trace too short for the protocol.
+    ProtocolError
+        No protocol given or embedded.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from leafprobe.fluorescence import load_protocol, simulate_trace, analyze_trace
+    >>> from leafprobe.sim.physiology import sample_leaf_physiology
+    >>> leaf = sample_leaf_physiology("dark-acclimated", np.random.default_rng(0))
+    >>> trace = simulate_trace(leaf, load_protocol("stress"), rng=np.random.default_rng(1))
+    >>> res = analyze_trace(trace)
+    >>> 0.80 < res.parameters["fv_fm"] < 0.85, res.flags
+    (True, [])
+    """
+    proto = resolve_protocol(trace, protocol)
+    phases = P.phase_indices(trace, proto)
+    check_trace(trace, proto, phases)
+    f = trace.fluorescence
+    flags: list[str] = []
+    clipped_mask = f >= saturation_counts
+    if clipped_mask.any():
+        flags.append("clipped")
+    wins = P.default_windows(proto)
+    values: dict[str, P.WindowValue] = {k: P.evaluate_window(k, w, trace, proto, phases) for k, w in wins.items()}
+    unusable: set[str] = set()
+    for name, wv in values.items():
+        if wv.indices.size < 3:
+            flags.append(f"few_samples:{name}")
+            unusable.add(name)
+        elif clipped_mask[wv.indices].any():
+            flags.append(f"clipped:{name}")
+            unusable.add(name)
+    win = {k: (v.value if k not in unusable else math.nan) for k, v in values.items()}
+
+    # Quality of flashes and dark windows.
+    for k, ph in enumerate(proto.phases):
+        idx = phases[k]
+        if ph.kind != "flash" or idx.size < 10:
+            continue
+        tail = idx[int(math.floor(0.8 * idx.size)):]
+        rise, se = rise_over(trace.time_s[tail], f[tail])
+        level = float(np.mean(f[tail]))
+        if np.isfinite(rise) and rise > 0.005 * level and rise > 3 * se and not clipped_mask[tail].any():
+            flags.append(f"flash_not_saturating:{ph.name}")
+    for name in ("fo", "f_dark"):
+        wv = values.get(name)
+        if wv is None or name in unusable:
+            continue
+        rise, se = rise_over(trace.time_s[wv.indices], f[wv.indices])
+        if np.isfinite(rise) and abs(rise) > 0.03 * abs(wv.value) and abs(rise) > 3 * se:
+            flags.append(f"drift:{name}")
+    peaks = [win[k] for k in ("fm", "fm_prime") if k in win and np.isfinite(win[k])]
+    if (max(peaks) if peaks else float(np.max(f))) < min_signal_counts:
+        flags.append("low_signal")
+
+    # Parameters the protocol defines.
+    g = lambda k: win.get(k, math.nan)  # noqa: E731
+    par: dict[str, float] = {}
+    for k in ("fo", "fm", "fs", "fm_prime", "f_post1", "f_dark"):
+        if k in wins:
+            par[k] = g(k)
+    if "fo" in wins and "fm" in wins:
+        par["fv_fm"] = P.fv_fm(g("fo"), g("fm"))
+    if "fs" in wins and "fm_prime" in wins:
+        par["phi_psii"] = P.phi_psii(g("fs"), g("fm_prime"))
+        par_umol = proto.phases[proto.phase_index(wins["fs"].phase)].actinic_umol
+        par["retr"] = par["phi_psii"] * par_umol
+        if np.isfinite(g("fs")) and np.isfinite(g("fm_prime")) and g("fm_prime") < g("fs"):
+            flags.append("fm_prime_below_fs")
+    if "fm" in wins and "fm_prime" in wins:
+        par["npq"] = P.npq(g("fm"), g("fm_prime"))
+        if "fo" in wins:
+            fop = P.fo_prime_calculated(g("fo"), g("fm"), g("fm_prime"))
+            par["fo_prime"] = fop
+            par["fvp_fmp"] = P.fvp_fmp(fop, g("fm_prime"))
+            par["npq_t"] = P.npq_t(g("fm_prime"), fop)
+            if "fs" in wins:
+                par["qp"] = P.qp(g("fs"), g("fm_prime"), fop)
+                par["ql"] = P.ql(g("fs"), g("fm_prime"), fop)
+    if all(k in wins for k in ("fo", "fm", "f_post1")):
+        par["stress_ratio"] = stress_ratio(g("fo"), g("fm"), g("f_post1"))
+    for name, (lo, hi) in PLAUSIBLE.items():
+        v = par.get(name)
+        if v is not None and np.isfinite(v) and not lo < v < hi:
+            flags.append(f"implausible:{name}")
+    parameters = {k: _clean(v) for k, v in par.items()}
+
+    # Light curve.
+    light_curve = None
+    fits: dict = {}
+    pulses = [k for k, ph in enumerate(proto.phases) if ph.kind == "pulse"]
+    if pulses:
+        light_curve, fits = _light_curve(trace, proto, phases, pulses, g("fo"), clipped_mask, flags,
+                                         light_curve_models)
+        pl = fits.get("platt")
+        if pl is not None:
+            parameters.update(lc_alpha=_clean(pl.alpha), lc_pmax=_clean(pl.pmax), lc_ik=_clean(pl.ik),
+                              lc_beta=_clean(pl.beta))
+        else:
+            parameters.update(lc_alpha=None, lc_pmax=None, lc_ik=None, lc_beta=None)
+    return TraceAnalysis(
+        protocol=proto.name,
+        parameters=parameters,
+        windows={k: v.to_dict() for k, v in values.items()},
+        flags=sorted(set(flags), key=flags.index),
+        light_curve=light_curve,
+        light_curve_fits=fits,
+    )
+
+
+def _light_curve(trace: Trace, proto: FluorescenceProtocol, phases: list, pulses: list[int], fo: float,
+                 clipped_mask: np.ndarray, flags: list[str], models: tuple[str, ...]) -> tuple[dict, dict]:
+    intensity, f_mean, used = [], [], []
+    for k in pulses:
+        idx = phases[k]
+        name = proto.phases[k].name
+        if idx.size == 0:
+            continue
+        if clipped_mask[idx].any():
+            flags.append(f"clipped:{name}")
+            continue
+        intensity.append(proto.phases[k].actinic_umol)
+        f_mean.append(float(np.mean(trace.fluorescence[idx])))
+        used.append(name)
+    lc: dict[str, Any] = {
+        "pulses": used,
+        "intensity_umol": intensity,
+        "f_mean": [round(v, 3) for v in f_mean],
+        "response": None,
+        "response_kind": "f_mean / fo - 1",
+        "fits": {},
+        "best": None,
+    }
+    fits: dict = {}
+    if not np.isfinite(fo) or fo <= 0:
+        flags.append("light_curve_no_fo")
+        return lc, fits
+    y = np.asarray(f_mean) / fo - 1.0
+    lc["response"] = [round(float(v), 5) for v in y]
+    for model in models:
+        try:
+            fit = fit_light_curve(np.asarray(intensity), y, model=model)
+        except InputDataError as err:
+            logger.info("light-curve fit %s failed: %s", model, err)
+            flags.append(f"light_curve_fit_failed:{model}")
+            continue
+        fits[model] = fit
+        lc["fits"][model] = fit.to_dict()
+    if fits:
+        lc["best"] = min(fits, key=lambda m: fits[m].aic)
+    return lc, fits
+
+
+# ------------------------------------------------------------------------------- stage runner
+def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], None] | None = None) -> dict:
+    """The ``analyze`` stage: analyse every trace of ``measurements``, write ``analysis.json``.
+
+    Parameters
+    ----------
+    scan : leafprobe.store.Scan
+        The scan; it must hold a ``measurements`` fileset with trace files
+        ``leaf<ID>_loc<K>`` (see ``docs/architecture.md``).
+    params : leafprobe.config.AnalyzeParams, optional
+        Analysis settings (default: the defaults).
+    progress : callable(done, total), optional
+        Called after each trace.
+
+    Returns
+    -------
+    dict
+        The summary also printed by ``leafprobe analyze --json``: ``scan``, ``measurements``,
+        ``failed``, ``leaves``, ``plant`` (stress-ratio distribution and heterogeneity).
+
+    Raises
+    ------
+    FilesetMissingError
+        No ``measurements`` fileset (run ``leafprobe probe`` first), or it holds no trace file.
+    """
+    from leafprobe.config import AnalyzeParams
+    from leafprobe.store import ANALYSIS, MEASUREMENTS
+
+    params = params or AnalyzeParams()
+    if not scan.has_fileset(MEASUREMENTS):
+        raise FilesetMissingError(
+            f"scan '{scan.id}' has no fileset '{MEASUREMENTS}'; run `leafprobe probe {scan.path}` first"
+        )
+    files = [fi for fi in scan.get_fileset(MEASUREMENTS).get_files()
+             if MEASUREMENT_FILE_RE.match(fi.id) and fi.ext == "json"]
+    if not files:
+        raise FilesetMissingError(
+            f"fileset '{MEASUREMENTS}' of scan '{scan.id}' holds no trace file (leaf<ID>_loc<K>.json); "
+            f"run `leafprobe probe {scan.path}` first"
+        )
+    override = load_protocol(params.protocol) if params.protocol else None
+    measurements: list[dict] = []
+    for n, fi in enumerate(files, 1):
+        md = fi.get_metadata() or {}
+        m = MEASUREMENT_FILE_RE.match(fi.id)
+        leaf_id = md.get("leaf_id", _int_or_str(m.group("leaf")))
+        entry: dict[str, Any] = {
+            "file": fi.filename,
+            "leaf_id": leaf_id,
+            "location_index": int(m.group("loc")),
+            "location": md.get("location"),
+            "gap_mm": md.get("gap_mm"),
+        }
+        try:
+            trace = Trace.from_json(fi.read_raw(), source=str(fi.path))
+            if override is not None:
+                proto = override
+            elif "protocol_spec" in trace.metadata or trace.protocol in builtin_protocols():
+                proto = resolve_protocol(trace)
+            else:
+                proto = resolve_protocol(trace, md.get("protocol"))
+            res = analyze_trace(trace, proto, saturation_counts=params.saturation_counts,
+                                min_signal_counts=params.min_signal_counts)
+            entry.update(protocol=res.protocol, parameters=res.parameters, flags=res.flags,
+                         windows=res.windows, error=None)
+            if res.light_curve is not None:
+                entry["light_curve"] = res.light_curve
+        except (TraceError, ProtocolError) as err:
+            logger.warning("%s: %s", fi.filename, err)
+            entry.update(protocol=md.get("protocol"), parameters={}, flags=["error"], windows={}, error=str(err))
+        measurements.append(entry)
+        if progress is not None:
+            progress(n, len(files))
+    leaves = aggregate_leaves(measurements)
+    plant = aggregate_plant(leaves, outlier_z=params.outlier_z)
+    doc = {
+        "schema": ANALYSIS_SCHEMA,
+        "scan": scan.id,
+        "params": params.model_dump(mode="json"),
+        "measurements": measurements,
+        "leaves": leaves,
+        "plant": plant,
+    }
+    with scan.write_fileset(ANALYSIS, metadata={"schema": ANALYSIS_SCHEMA, "params": params.model_dump(mode="json")}) as w:
+        w.write_raw("analysis", json.dumps(doc, indent=1, allow_nan=False).encode("utf-8"), "json")
+    return {
+        "scan": scan.id,
+        "measurements": len(measurements),
+        "failed": sum(1 for m in measurements if m["error"]),
+        "leaves": [{"leaf_id": lf["leaf_id"], "n": lf["n"],
+                    "stress_ratio": lf["parameters"].get("stress_ratio", {}).get("mean")} for lf in leaves],
+        "plant": plant,
+    }
+
+
+def _int_or_str(s: str) -> int | str:
+    return int(s) if s.isdigit() else s

@@ -1,0 +1,63 @@
+"""The light-stress indicator of protocol (b): the stress ratio on named windows.
+
+Definition (reference fluorescence.md §9, candidate R1). With the windows of
+:func:`~leafprobe.fluorescence._parameters.default_windows` on the ``stress`` protocol
+
+- ``F_pre1`` = ``fo``: mean F over the last 5 s of the first dark phase (24.99 s of dark);
+- ``F_fl1`` = ``fm``: peak of flash 1 (maximum of the 5-sample running mean, 100 Hz samples);
+- ``F_post1`` = ``f_post1``: mean F from 0.5 s to 2.0 s after flash 1 ends (the light is then at
+  400 µmol m⁻² s⁻¹),
+
+the stress ratio is the fraction of the flash response lost in the transient after the flash::
+
+    stress_ratio = (F_fl1 - F_post1) / (F_fl1 - F_pre1)
+
+It is dimensionless (independent of the sensor gain and gap), 0 when F stays at the flash level,
+1 when it falls back to the dark level. It is NaN unless F_fl1 > F_pre1. Physiologically it
+measures how fast the leaf re-opens PSII centres in moderate light just after saturation: a leaf
+that comes from high light (Calvin cycle and PSI already active, primed NPQ) drains QA⁻ faster,
+so its ratio is higher than that of a dark-acclimated leaf. The companion numbers R2 (NPQ after
+60 s at 400 µE = ``npq``), R3 (ΦPSII at 400 µE = ``phi_psii``) and R4 (Fv/Fm after 25 s dark =
+``fv_fm``) are reported under their standard names.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["stress_ratio", "STRESS_WINDOWS"]
+
+#: The windows the stress ratio needs, in formula order (F_pre1, F_fl1, F_post1).
+STRESS_WINDOWS = ("fo", "fm", "f_post1")
+
+
+def stress_ratio(f_pre1: ArrayLike, f_fl1: ArrayLike, f_post1: ArrayLike) -> NDArray[np.float64] | float:
+    """Stress ratio (F_fl1 - F_post1)/(F_fl1 - F_pre1) (see the module docstring).
+
+    Parameters
+    ----------
+    f_pre1 : float or ndarray
+        Fluorescence before flash 1 (end of the dark phase), counts.
+    f_fl1 : float or ndarray
+        Peak fluorescence in flash 1, counts.
+    f_post1 : float or ndarray
+        Fluorescence 0.5-2 s after flash 1, counts.
+
+    Returns
+    -------
+    float or ndarray
+        Dimensionless; NaN unless ``f_fl1 > f_pre1``.
+
+    Examples
+    --------
+    >>> round(stress_ratio(100.0, 500.0, 400.0), 3)
+    0.25
+    """
+    pre = np.asarray(f_pre1, dtype=np.float64)
+    fl = np.asarray(f_fl1, dtype=np.float64)
+    post = np.asarray(f_post1, dtype=np.float64)
+    den = fl - pre
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(den > 0, (fl - post) / np.where(den > 0, den, 1.0), np.nan)
+    return out.item() if out.ndim == 0 else out

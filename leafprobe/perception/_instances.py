@@ -1,0 +1,248 @@
+"""Leaf instances: HDBSCAN on leaf points, noise reassignment, merge and split.
+
+1. Voxel-downsample the leaf points until at most ``max_points`` remain (scikit-learn's HDBSCAN
+   takes 1.5 s at 20 k points but 30 s at 80 k on 2 cores, perception reference §7.2).
+2. ``sklearn.cluster.HDBSCAN`` on xyz with ``min_cluster_size`` derived from the smallest leaf
+   area worth finding (a carved leaf shows both faces: about ``2 * area / cell^2`` samples) and
+   ``cluster_selection_epsilon`` of a few cells, so one leaf is not cut at density ripples.
+3. Noise samples join the nearest cluster within ``reassign_m``; every input point takes the
+   label of its nearest sample.
+4. **Merge** (union-find) two clusters that touch and whose trimmed-plane normals differ by at
+   most ``merge_angle_deg`` (15°, as the Plant3DImager reference), or whose centroids are within
+   ``merge_distance_m`` (15 mm) at that angle and still touch, when the union is still flat.
+5. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
+   when both halves are flat and large enough.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from leafprobe.perception._features import voxel_downsample
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["leaf_instances", "plane_fit"]
+
+
+def plane_fit(points: ArrayLike, *, trim: float = 0.15, iterations: int = 2
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Trimmed PCA plane of a point set.
+
+    Fit by PCA, drop the ``trim`` fraction of points farthest from the plane, refit
+    (``iterations`` times).
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Points (metres), N >= 3.
+    trim : float
+        Fraction of largest residuals dropped at each iteration.
+    iterations : int
+        Number of trimming passes.
+
+    Returns
+    -------
+    center : (3,) ndarray
+        Mean of the kept points.
+    normal : (3,) ndarray
+        Unit normal (sign arbitrary), eigenvector of the smallest eigenvalue.
+    eigenvalues : (3,) ndarray
+        Descending eigenvalues (m^2) of the kept points' covariance.
+    kept : (N,) bool ndarray
+        Points used by the last fit.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    kept = np.ones(len(p), dtype=bool)
+    for it in range(iterations + 1):
+        q = p[kept]
+        c = q.mean(axis=0)
+        w, v = np.linalg.eigh(np.cov((q - c).T) if len(q) > 1 else np.eye(3))
+        n = v[:, 0]
+        if it == iterations or len(q) < 10:
+            break
+        r = np.abs((p - c) @ n)
+        kept = r <= np.quantile(r[kept], 1.0 - trim)
+    return c, n, np.clip(w[::-1], 0, None), kept
+
+
+def _flatness(points: NDArray[np.float64]) -> float:
+    """sqrt(λ3 / λ2) of a trimmed plane fit: 0 for a flat sheet, ~1 for a blob."""
+    if len(points) < 5:
+        return 1.0
+    _, _, w, _ = plane_fit(points, iterations=1)
+    return float(np.sqrt(w[2] / w[1])) if w[1] > 0 else 1.0
+
+
+def _normal(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    return plane_fit(points, iterations=1)[1]
+
+
+class _UnionFind:
+    def __init__(self, n: int) -> None:
+        self.parent = list(range(n))
+
+    def find(self, a: int) -> int:
+        while self.parent[a] != a:
+            self.parent[a] = self.parent[self.parent[a]]
+            a = self.parent[a]
+        return a
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.parent[max(ra, rb)] = min(ra, rb)
+
+
+def _relabel(labels: NDArray[np.int64]) -> NDArray[np.int64]:
+    out = np.full(len(labels), -1, dtype=np.int64)
+    ok = labels >= 0
+    if ok.any():
+        _, inv = np.unique(labels[ok], return_inverse=True)
+        out[ok] = inv
+    return out
+
+
+def _merge(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
+           merge_distance_m: float, merge_angle_deg: float, max_flatness: float) -> NDArray[np.int64]:
+    n_cl = labels.max() + 1
+    if n_cl < 2:
+        return labels
+    cos_t = np.cos(np.radians(merge_angle_deg))
+    members = [np.flatnonzero(labels == c) for c in range(n_cl)]
+    normals = np.array([_normal(p[m]) for m in members])
+    centroids = np.array([p[m].mean(axis=0) for m in members])
+    tree = cKDTree(p)
+    # touching pairs: a point of one cluster within contact_m of a point of another
+    pairs = tree.query_pairs(contact_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return labels
+    la, lb = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    diff = la != lb
+    a, b = np.minimum(la[diff], lb[diff]), np.maximum(la[diff], lb[diff])
+    keys, counts = np.unique(a * n_cl + b, return_counts=True)
+    uf = _UnionFind(n_cl)
+    cand = []
+    for key, cnt in zip(keys, counts):
+        i, j = divmod(int(key), n_cl)
+        cos_ij = abs(float(normals[i] @ normals[j]))
+        if cos_ij < cos_t:
+            continue
+        close = np.linalg.norm(centroids[i] - centroids[j]) <= merge_distance_m
+        # a seam: contact pairs relative to the smaller cluster's size
+        seam = cnt / max(1, min(len(members[i]), len(members[j]))) ** 0.5
+        cand.append((-(seam + (10.0 if close else 0.0)), i, j))
+    for _, i, j in sorted(cand):
+        ri, rj = uf.find(i), uf.find(j)
+        if ri == rj:
+            continue
+        union = np.concatenate([members[k] for k in range(n_cl) if uf.find(k) in (ri, rj)])
+        if _flatness(p[union]) <= max_flatness:
+            uf.union(ri, rj)
+    roots = np.array([uf.find(c) for c in range(n_cl)])
+    return _relabel(np.where(labels >= 0, roots[np.maximum(labels, 0)], -1))
+
+
+def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
+           min_samples: int, seed: int) -> NDArray[np.int64]:
+    from sklearn.cluster import KMeans
+
+    out = labels.copy()
+    nxt = labels.max() + 1
+    for c in range(labels.max() + 1):
+        m = np.flatnonzero(labels == c)
+        if len(m) < 2 * min_samples:
+            continue
+        f = _flatness(p[m])
+        if f <= max_flatness:
+            continue
+        km = KMeans(n_clusters=2, n_init=4, random_state=seed).fit(p[m])
+        halves = [m[km.labels_ == 0], m[km.labels_ == 1]]
+        if min(len(h) for h in halves) < min_samples:
+            continue
+        fh = [_flatness(p[h]) for h in halves]
+        if max(fh) < min(max_flatness, 0.7 * f):
+            out[halves[1]] = nxt
+            nxt += 1
+            logger.debug("split cluster %d (flatness %.2f) into two (%.2f, %.2f)", c, f, *fh)
+    return _relabel(out)
+
+
+def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float = 1.0e-4,
+                   max_points: int = 20000, min_samples: int = 8, epsilon_cells: float = 2.0,
+                   reassign_m: float = 0.005, merge_distance_m: float = 0.015,
+                   merge_angle_deg: float = 15.0, max_flatness: float = 0.35, seed: int = 0
+                   ) -> NDArray[np.int64]:
+    """Instance label of each leaf point (see the module docstring).
+
+    Parameters
+    ----------
+    points : (N, 3) array_like
+        Leaf points, metres.
+    cell_m : float
+        Initial downsampling cell (metres), typically 2 voxels; grown until at most
+        ``max_points`` samples remain.
+    min_leaf_area_m2 : float
+        Smallest leaf (one face, m^2) that should form a cluster of its own.
+    max_points : int
+        Upper bound on the samples given to HDBSCAN.
+    min_samples : int
+        HDBSCAN ``min_samples``.
+    epsilon_cells : float
+        HDBSCAN ``cluster_selection_epsilon`` in cells.
+    reassign_m : float
+        Noise samples farther than this from every cluster stay noise (-1).
+    merge_distance_m, merge_angle_deg : float
+        Merge rule (reference: 15 mm, 15°).
+    max_flatness : float
+        sqrt(λ3/λ2) above which a cluster is not one flat leaf (merge refused, split tried).
+    seed : int
+        Seed of the k-means used for splitting.
+
+    Returns
+    -------
+    (N,) int64 ndarray
+        0..K-1 per leaf, -1 for points left out.
+    """
+    from sklearn.cluster import HDBSCAN
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = len(p)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    cell = float(cell_m)
+    ds = voxel_downsample(p, cell)
+    while len(ds) > max_points:
+        cell *= 1.25
+        ds = voxel_downsample(p, cell)
+    q = p[ds]
+    min_cluster = max(5, int(0.5 * 2.0 * min_leaf_area_m2 / cell**2))
+    if len(q) < min_cluster:
+        logger.info("only %d leaf samples (< %d): no leaf instance", len(q), min_cluster)
+        return np.full(n, -1, dtype=np.int64)
+    hd = HDBSCAN(min_cluster_size=min_cluster, min_samples=min(min_samples, len(q) - 1),
+                 cluster_selection_epsilon=epsilon_cells * cell, allow_single_cluster=True, copy=True)
+    lab = hd.fit_predict(q).astype(np.int64)
+    logger.debug("HDBSCAN on %d samples (cell %.2f mm, min cluster %d): %d clusters, %d noise",
+                 len(q), cell * 1000, min_cluster, lab.max() + 1, int((lab < 0).sum()))
+    if lab.max() < 0:
+        return np.full(n, -1, dtype=np.int64)
+    # noise -> nearest cluster within reassign_m
+    noise = lab < 0
+    if noise.any():
+        t = cKDTree(q[~noise])
+        d, j = t.query(q[noise], k=1)
+        lab[noise] = np.where(d <= reassign_m, lab[~noise][j], -1)
+    lab = _merge(q, lab, contact_m=1.75 * cell, merge_distance_m=merge_distance_m,
+                 merge_angle_deg=merge_angle_deg, max_flatness=max_flatness)
+    lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
+    # every point takes the label of its nearest sample
+    t = cKDTree(q)
+    d, j = t.query(p, k=1)
+    out = lab[j]
+    out[d > reassign_m] = -1
+    return out

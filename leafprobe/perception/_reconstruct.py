@@ -1,0 +1,506 @@
+"""Stage runner of ``leafprobe reconstruct``: images -> masks -> cameras -> carving -> point cloud.
+
+Reads the scan's ``images`` fileset (and its per-image ``approximate_pose``), writes the filesets
+``masks`` (one PNG per image, same file ids), ``cameras`` (``cameras.json``) and ``pointcloud``
+(``PointCloud.ply`` in mm with normals, ``voxels.npz``). Everything is computed before anything
+is written, so bad input raises and leaves the scan unchanged.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Callable, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from leafprobe.config import RigConfig, ReconstructParams
+from leafprobe.errors import ConfigError, InputDataError
+from leafprobe.geometry import CameraIntrinsics, CameraPose
+from leafprobe.io import encode_json, encode_point_cloud, encode_png
+from leafprobe.perception._carve import CarveResult, carve, grid_shape
+from leafprobe.perception._masks import plant_mask
+from leafprobe.perception._pointcloud import remove_small_components, surface_points
+from leafprobe.perception._poses import robot_cameras
+from leafprobe.store import CAMERAS, IMAGES, MASKS, POINTCLOUD, Scan
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["reconstruct", "cameras_from_json", "load_images", "compute_masks", "scan_rig", "auto_bbox", "PLY_NAME", "VOXELS_NAME"]
+
+#: File names inside the ``pointcloud`` fileset.
+PLY_NAME = "PointCloud"
+VOXELS_NAME = "voxels"
+CAMERAS_NAME = "cameras"
+
+
+# ------------------------------------------------------------------------------------ inputs
+def _decode(data: bytes, name: str, scale: float) -> NDArray[np.uint8]:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if scale < 1.0:
+                size = (max(1, int(round(im.width * scale))), max(1, int(round(im.height * scale))))
+                if im.format == "JPEG":
+                    im.draft("RGB", size)
+                im.load()
+                rgb = im.convert("RGB")
+                if rgb.size != size:
+                    rgb = rgb.resize(size, Image.BILINEAR)
+            else:
+                im.load()
+                rgb = im.convert("RGB")
+            return np.asarray(rgb)
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as err:
+        raise InputDataError(f"image '{name}' is not a readable image ({err}); re-take or remove it") from None
+
+
+def load_images(scan: Scan, *, scale: float = 1.0, workers: int = 2,
+                progress: Callable[[int, int], None] | None = None
+                ) -> tuple[list[str], list[NDArray[np.uint8]], NDArray[np.float64], tuple[int, int]]:
+    """Read the RGB images of a scan and their ``approximate_pose``.
+
+    Returns
+    -------
+    ids : list of str
+        File ids of the images, in listing order.
+    images : list of (H, W, 3) uint8 ndarray
+    poses : (N, 5) float64 ndarray
+        ``approximate_pose`` per image (mm, degrees); NaN rows where missing.
+    full_size : (width, height)
+        Size of the images at full resolution.
+
+    Raises
+    ------
+    FilesetMissingError, InputDataError
+        No images fileset, no images, a corrupt image, images of different sizes.
+    """
+    from PIL import Image
+
+    fileset = scan.get_fileset(IMAGES)
+    files = [f for f in fileset.get_files() if f.get_metadata("channel", "rgb") == "rgb"]
+    if not files:
+        raise InputDataError(f"scan '{scan.id}' has no RGB images in fileset '{IMAGES}'; run `leafprobe scan` or `leafprobe import` first")
+    raw = [f.read_raw() for f in files]
+    sizes = []
+    for f, data in zip(files, raw):
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                sizes.append(im.size)
+        except Exception as err:  # PIL raises several types on garbage
+            raise InputDataError(f"image '{f.path}' is not a readable image ({err}); re-take or remove it") from None
+    if len(set(sizes)) > 1:
+        first = sizes[0]
+        odd = next(i for i, s in enumerate(sizes) if s != first)
+        raise InputDataError(
+            f"images of scan '{scan.id}' differ in size: '{files[0].id}' is {first[0]} x {first[1]} but "
+            f"'{files[odd].id}' is {sizes[odd][0]} x {sizes[odd][1]}; all views must come from one camera setting"
+        )
+    poses = np.full((len(files), 5), np.nan)
+    for i, f in enumerate(files):
+        p = f.get_metadata("approximate_pose")
+        if p is not None and len(p) == 5:
+            poses[i] = np.asarray(p, dtype=float)
+    done = [0]
+
+    def work(i: int) -> NDArray[np.uint8]:
+        img = _decode(raw[i], str(files[i].path), scale)
+        return img
+
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        images = []
+        for img in pool.map(work, range(len(files))):
+            images.append(img)
+            done[0] += 1
+            if progress:
+                progress(done[0], len(files))
+    return [f.id for f in files], images, poses, sizes[0]
+
+
+def compute_masks(images: list[NDArray[np.uint8]], params: ReconstructParams, *, scale: float = 1.0,
+                  workers: int = 2, progress: Callable[[int, int], None] | None = None
+                  ) -> list[NDArray[np.bool_]]:
+    """Plant masks of images with the parameters of ``params`` (pixel sizes scaled by ``scale``)."""
+    area = scale * scale
+    kwargs = dict(
+        threshold=None if params.threshold_mode == "otsu" else params.exg_threshold,
+        dark_floor=params.dark_floor,
+        min_blob_px=int(round(params.min_blob_px * area)),
+        max_hole_px=int(round(params.max_hole_px * area)),
+        dilation_px=int(round(params.dilation_px * scale)),
+    )
+    out: list[NDArray[np.bool_]] = []
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        for m in pool.map(lambda im: plant_mask(im, **kwargs), images):
+            out.append(m)
+            if progress:
+                progress(len(out), len(images))
+    return out
+
+
+def scan_rig(scan: Scan, rig_config: RigConfig | None) -> tuple[CameraIntrinsics, Any]:
+    """Intrinsics and head kinematics for a scan: the given rig configuration, else the rig the
+    scan recorded in its metadata (``leafprobe.rig``, ``leafprobe.intrinsics``/``kinematics``).
+
+    Raises
+    ------
+    ConfigError
+        Neither is available.
+    """
+    from leafprobe.config import KinematicsConfig
+
+    if rig_config is not None:
+        return rig_config.intrinsics.to_intrinsics(), rig_config.kinematics.to_kinematics()
+    md = scan.get_metadata("leafprobe", {}) or {}
+    if isinstance(md.get("rig"), dict):
+        try:
+            rig = RigConfig.model_validate(md["rig"])
+        except Exception as err:
+            raise ConfigError(f"scan '{scan.id}' records a rig configuration that does not validate ({err}); give --config RIG.toml") from None
+        intr = rig.intrinsics.to_intrinsics()
+        if isinstance(md.get("intrinsics"), dict):
+            intr = CameraIntrinsics.from_colmap(md["intrinsics"])
+        return intr, rig.kinematics.to_kinematics()
+    if isinstance(md.get("intrinsics"), dict) and isinstance(md.get("kinematics"), dict):
+        return CameraIntrinsics.from_colmap(md["intrinsics"]), KinematicsConfig.model_validate(md["kinematics"]).to_kinematics()
+    raise ConfigError(
+        f"scan '{scan.id}' records no rig (camera intrinsics and head kinematics); give a rig "
+        "configuration with --config RIG.toml (e.g. from `leafprobe calibrate`)"
+    )
+
+
+def _fit_intrinsics(intr: CameraIntrinsics, width: int, height: int) -> CameraIntrinsics:
+    """Intrinsics for images of ``width`` x ``height``: the same, or scaled when only the size differs."""
+    if (intr.width, intr.height) == (width, height):
+        return intr
+    fx, fy = width / intr.width, height / intr.height
+    if abs(fx - fy) > 0.01 * max(fx, fy):
+        raise InputDataError(
+            f"the images are {width} x {height} but the camera intrinsics are for {intr.width} x {intr.height} "
+            "(another aspect ratio); give the rig configuration of the camera that took them (--config RIG.toml)"
+        )
+    logger.info("scaling intrinsics from %d x %d to %d x %d", intr.width, intr.height, width, height)
+    return intr.scaled(fx)
+
+
+# ------------------------------------------------------------------------------------ bbox
+def _search_region(poses: list[CameraPose]) -> NDArray[np.float64]:
+    """A generous box around the scene the cameras look at (metres)."""
+    centres = np.array([p.centre for p in poses])
+    forward = np.array([p.forward for p in poses])
+    mid = centres[:, :2].mean(axis=0)
+    radius = float(np.max(np.linalg.norm(centres[:, :2] - mid, axis=1)))
+    if radius < 0.05:  # cameras not on a circle: go along the optical axes
+        radius = 0.5
+    zlo = float(centres[:, 2].min() - 1.5 * radius)
+    zhi = float(centres[:, 2].max() + 0.5 * radius)
+    if np.any(forward[:, 2] > 0.3):
+        zhi = float(centres[:, 2].max() + 1.5 * radius)
+    return np.array([[mid[0] - radius, mid[0] + radius], [mid[1] - radius, mid[1] + radius], [zlo, zhi]])
+
+
+def auto_bbox(masks: NDArray[np.uint8], poses: list[CameraPose], intrinsics: CameraIntrinsics, *,
+              voxel_m: float, min_views: int, tolerance: int, margin_m: float,
+              min_component_m3: float, max_bytes: int) -> NDArray[np.float64]:
+    """Bounding box of the plant from the masks: a coarse carve of the region the cameras look at.
+
+    Returns
+    -------
+    bbox_m : (3, 2) float64 ndarray
+        ``[[xmin, xmax], [ymin, ymax], [zmin, zmax]]`` metres, grown by ``margin_m``.
+
+    Raises
+    ------
+    InputDataError
+        Nothing survives the coarse carve (the masks do not agree on a plant).
+    """
+    region = _search_region(poses)
+    coarse = carve(masks, poses, intrinsics, bbox_m=region, voxel_m=voxel_m, min_views=min_views,
+                   tolerance=tolerance, max_bytes=max_bytes)
+    occ = remove_small_components(coarse.occupancy, max(2, int(min_component_m3 / voxel_m ** 3)))
+    if not occ.any():
+        raise InputDataError(
+            f"no plant found: no {voxel_m * 1000:g} mm voxel of the region {np.round(region * 1000).tolist()} mm "
+            f"is inside the masks of {min_views} views; check the masks (fileset-free preview: "
+            "reconstruct.exg_threshold, dark_floor) and the rig configuration (poses)"
+        )
+    idx = np.argwhere(occ)
+    lo = coarse.origin_m + idx.min(axis=0) * voxel_m - 0.5 * voxel_m - margin_m
+    hi = coarse.origin_m + idx.max(axis=0) * voxel_m + 0.5 * voxel_m + margin_m
+    return np.stack([lo, hi], axis=1)
+
+
+def _workspace_bbox(scan: Scan) -> NDArray[np.float64]:
+    ws = scan.get_fileset(IMAGES).get_metadata("workspace")
+    if not isinstance(ws, dict) or not all(k in ws for k in "xyz"):
+        raise ConfigError(f"scan '{scan.id}' has no 'workspace' in its images metadata; use reconstruct.bbox = \"auto\" or set reconstruct.bbox_m")
+    return np.array([ws["x"], ws["y"], ws["z"]], dtype=float) / 1000.0
+
+
+# ------------------------------------------------------------------------------------ cameras
+def _colmap_cameras(images, ids, prior_poses, intrinsics, progress, max_residual_m):
+    try:
+        from leafprobe.perception._colmap import colmap_cameras
+    except ImportError as err:
+        raise ConfigError(f"--poses colmap is not available in this installation ({err}); use --poses robot") from None
+    return colmap_cameras(images, prior_poses, intrinsics, progress=progress, max_residual_m=max_residual_m)
+
+
+def cameras_from_json(data: dict, ids: list[str]) -> tuple[list[CameraPose], CameraIntrinsics, NDArray[np.bool_], NDArray[np.float64]]:
+    """Cameras of a ``cameras.json`` (as written by :func:`reconstruct`) for the given image ids.
+
+    Returns
+    -------
+    poses : list of CameraPose
+        World-to-camera, metres, CNC frame.
+    intrinsics : CameraIntrinsics
+        The camera of the first image (one camera per scan).
+    excluded : (N,) bool ndarray
+    residuals_m : (N,) float64 ndarray
+        NaN where unknown.
+
+    Raises
+    ------
+    InputDataError
+        An image id is missing from the file, or a record is malformed.
+    """
+    images = data.get("images") if isinstance(data, dict) else None
+    if not isinstance(images, dict):
+        raise InputDataError("cameras.json has no 'images' object; re-run `leafprobe reconstruct`")
+    missing = [i for i in ids if i not in images]
+    if missing and poses != "cameras":
+        raise InputDataError(f"cameras.json has no camera for {len(missing)} image(s) (first: '{missing[0]}'); "
+                             "re-run `leafprobe reconstruct --poses robot|colmap`")
+    try:
+        poses = [CameraPose.from_romi(images[i]["rotmat"], images[i]["tvec"]) for i in ids]
+        intr = CameraIntrinsics.from_colmap(images[ids[0]]["camera_model"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputDataError(f"cameras.json is malformed ({err}); re-run `leafprobe reconstruct`") from None
+    excluded = np.array([bool(images[i].get("excluded", False)) for i in ids])
+    res = np.array([np.nan if images[i].get("residual_mm") is None else float(images[i]["residual_mm"]) / 1000.0
+                    for i in ids])
+    return poses, intr, excluded, res
+
+
+def _camera_record(pose: CameraPose, intr: CameraIntrinsics, *, residual_m: float | None,
+                   registered: bool, excluded: bool) -> dict:
+    rec = {"camera_model": intr.to_colmap(), **pose.to_romi(), "registered": bool(registered),
+           "excluded": bool(excluded)}
+    rec["residual_mm"] = None if residual_m is None or not np.isfinite(residual_m) else float(residual_m * 1000.0)
+    return rec
+
+
+# ------------------------------------------------------------------------------------ runner
+def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | None = None, *,
+                poses: Literal["robot", "colmap", "cameras"] = "robot",
+                progress: Callable[[str, int, int], None] | Callable[[int, int], None] | None = None
+                ) -> dict:
+    """Reconstruct a scan: masks, cameras, carved voxels and the surface point cloud.
+
+    Parameters
+    ----------
+    scan : Scan
+        A scan with an ``images`` fileset (per-image ``approximate_pose``).
+    params : ReconstructParams
+        Mask, carving and grid parameters.
+    rig_config : RigConfig, optional
+        Camera intrinsics and head kinematics; default: the rig the scan recorded.
+    poses : {"robot", "colmap", "cameras"}
+        Camera source: the robot kinematics, COLMAP structure from motion aligned to them, or the
+        scan's existing ``cameras`` fileset (a previous run's cameras, e.g. COLMAP's, reused).
+    progress : callable, optional
+        ``progress(done, total)`` over the whole run (images count one step each).
+
+    Returns
+    -------
+    summary : dict
+        ``points``, ``voxel_mm``, ``views``, ``views_used``, ``excluded``, ``grid`` (nx, ny, nz),
+        ``bbox_mm``, ``seconds`` per step (``load``, ``masks``, ``cameras``, ``bbox``, ``carve``,
+        ``pointcloud``, ``write``, ``total``), ``ply`` (path relative to the scan), ``poses``.
+
+    Raises
+    ------
+    FilesetMissingError
+        No images.
+    InputDataError
+        Corrupt images, images of different sizes, missing poses, views without plant pixels, a
+        box that contains no plant, or a grid that would not fit in memory.
+    ConfigError
+        No rig known for the scan, or an unknown pose source.
+    """
+    if poses not in ("robot", "colmap", "cameras"):
+        raise ConfigError(f"unknown pose source {poses!r}; use 'robot', 'colmap' or 'cameras'")
+    previous = None
+    if poses == "cameras":
+        from leafprobe.io import read_json
+
+        previous = read_json(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME))
+    t_start = time.perf_counter()
+    seconds: dict[str, float] = {}
+    state = {"done": 0, "total": 1}
+
+    def tick(n: int = 1) -> None:
+        state["done"] += n
+        if progress:
+            progress(min(state["done"], state["total"]), state["total"])
+
+    def lap(name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        seconds[name] = round(t1 - t0, 4)
+        return t1
+
+    try:
+        intr_full, kin = scan_rig(scan, rig_config)
+    except ConfigError:
+        if poses != "cameras":
+            raise
+        intr_full, kin = None, None  # the stored cameras carry their own
+    scale = float(params.image_scale)
+    t0 = time.perf_counter()
+    n_images = len(scan.get_fileset(IMAGES).list_files())
+    state["total"] = 2 * n_images + 5
+    ids, images, approx, full_size = load_images(scan, scale=scale, progress=lambda d, t: tick())
+    t0 = lap("load", t0)
+    missing = [ids[i] for i in np.flatnonzero(~np.all(np.isfinite(approx), axis=1))]
+    if missing and poses != "cameras":
+        raise InputDataError(
+            f"{len(missing)} image(s) of scan '{scan.id}' have no approximate_pose [x, y, z, pan, tilt] "
+            f"(first: '{missing[0]}'); the robot poses are needed for carving and for aligning COLMAP"
+        )
+    h, w = images[0].shape[:2]
+    intr = None
+    if intr_full is not None:
+        intr_full = _fit_intrinsics(intr_full, *full_size)
+        intr = intr_full if (w, h) == full_size else intr_full.scaled(w / full_size[0])
+    masks = compute_masks(images, params, scale=w / full_size[0], progress=lambda d, t: tick())
+    counts = np.array([int(m.sum()) for m in masks])
+    min_px = max(1, int(round(params.min_mask_px * (w / full_size[0]) ** 2)))
+    empty = [ids[i] for i in np.flatnonzero(counts < min_px)]
+    if empty:
+        raise InputDataError(
+            f"{len(empty)} of {len(ids)} view(s) of scan '{scan.id}' show no plant (fewer than {min_px} "
+            f"Excess-Green pixels; first: '{empty[0]}'); check that the plant is in view, or lower "
+            f"reconstruct.exg_threshold ({params.exg_threshold}) / dark_floor ({params.dark_floor}), "
+            "or use threshold_mode = \"otsu\""
+        )
+    t0 = lap("masks", t0)
+
+    robot = robot_cameras(approx, kin) if kin is not None else None
+    residuals = np.full(len(ids), np.nan)
+    registered = np.ones(len(ids), dtype=bool)
+    excluded = np.zeros(len(ids), dtype=bool)
+    cam_intr: CameraIntrinsics = intr
+    if poses == "robot":
+        cams = robot
+    elif poses == "cameras":
+        cams, cam_intr, excluded, residuals = cameras_from_json(previous, ids)
+        registered = ~excluded
+        cam_intr = _fit_intrinsics(cam_intr, w, h)
+    else:
+        res = _colmap_cameras(images, ids, robot, intr, None, params.max_residual_mm / 1000.0)
+        cams = [c if c is not None else r for c, r in zip(res.poses, robot)]
+        cam_intr = res.intrinsics
+        residuals = np.asarray(res.residuals_m, dtype=float)
+        registered = np.asarray(res.registered, dtype=bool)
+        excluded = np.asarray(getattr(res, "excluded", ~registered), dtype=bool)
+        excluded |= ~registered | ~(np.nan_to_num(residuals, nan=np.inf) <= params.max_residual_mm / 1000.0)
+        if isinstance(cam_intr, CameraIntrinsics) and (cam_intr.width, cam_intr.height) != (w, h):
+            cam_intr = _fit_intrinsics(cam_intr, w, h)
+    used = np.flatnonzero(~excluded)
+    if len(used) < 2:
+        raise InputDataError(f"only {len(used)} usable camera(s) for scan '{scan.id}'; carving needs at least 2")
+    tick()
+    t0 = lap("cameras", t0)
+
+    stack = np.stack([masks[i] for i in used]).astype(np.uint8)
+    used_poses = [cams[i] for i in used]
+    n_used = len(used)
+    min_views = params.min_views if params.min_views is not None else max(1, math.ceil(params.min_views_fraction * n_used))
+    if min_views > n_used:
+        raise ConfigError(f"reconstruct.min_views = {min_views} but only {n_used} views are used; lower it")
+    max_bytes = int(params.max_memory_gb * 1e9)
+    voxel_m = params.voxel_mm / 1000.0
+    if params.bbox_m is not None:
+        bbox = np.asarray(params.bbox_m, dtype=float)
+        source = "config"
+    elif params.bbox == "workspace":
+        bbox = _workspace_bbox(scan)
+        source = "workspace"
+    else:
+        bbox = auto_bbox(stack, used_poses, cam_intr, voxel_m=max(params.auto_bbox_voxel_mm / 1000.0, voxel_m),
+                         min_views=min_views, tolerance=params.tolerance,
+                         margin_m=params.bbox_margin_mm / 1000.0,
+                         min_component_m3=params.min_component_mm3 * 1e-9, max_bytes=max_bytes)
+        source = "auto"
+    tick()
+    t0 = lap("bbox", t0)
+
+    result: CarveResult = carve(stack, used_poses, cam_intr, bbox_m=bbox, voxel_m=voxel_m, min_views=min_views,
+                                tolerance=params.tolerance, coarse_levels=params.coarse_levels,
+                                max_bytes=max_bytes)
+    occ = remove_small_components(result.occupancy, int(math.ceil(params.min_component_mm3 / params.voxel_mm ** 3)))
+    if not occ.any():
+        raise InputDataError(
+            f"no voxel of the bounding box {np.round(bbox * 1000, 1).tolist()} mm ({source}) is inside the "
+            f"masks of {min_views} of {n_used} views (tolerating {params.tolerance}): the box contains no "
+            "plant; fix reconstruct.bbox_m or use reconstruct.bbox = \"auto\""
+        )
+    tick()
+    t0 = lap("carve", t0)
+
+    points, normals = surface_points(occ, result.origin_m, result.voxel_m)
+    tick()
+    t0 = lap("pointcloud", t0)
+
+    # ------------------------------------------------------------------ write (all computed)
+    mask_md = {"method": "excess_green", **params.model_dump(mode="json", include={
+        "threshold_mode", "exg_threshold", "dark_floor", "min_blob_px", "max_hole_px", "dilation_px", "image_scale"})}
+    cam_records = {
+        fid: _camera_record(cams[i], cam_intr, residual_m=residuals[i], registered=registered[i],
+                            excluded=excluded[i])
+        for i, fid in enumerate(ids)
+    }
+    source_poses = previous.get("source", poses) if previous else poses
+    cameras_json = {"source": source_poses, "units": {"tvec": "mm", "rotmat": "world-to-camera"},
+                    "image_size": [w, h], "images": cam_records}
+    grid_md = {"voxel_mm": params.voxel_mm, "origin_mm": (result.origin_m * 1000).tolist(),
+               "shape": list(occ.shape), "bbox_mm": (bbox * 1000).tolist(), "bbox_source": source,
+               "min_views": min_views, "tolerance": params.tolerance, "views_used": n_used, "poses": poses,
+               "points": len(points), "units": "mm"}
+    npz = io.BytesIO()
+    np.savez_compressed(npz, occupancy=occ, origin_m=result.origin_m, voxel_m=np.float64(result.voxel_m))
+    ply = encode_point_cloud(points, normals)
+    with scan.lock():
+        with scan.write_fileset(MASKS, metadata=mask_md) as fs:
+            for fid, m in zip(ids, masks):
+                fs.write_raw(fid, encode_png(m), "png", metadata={"channel": "mask", "image_id": fid})
+        with scan.write_fileset(CAMERAS, metadata={"source": poses}) as fs:
+            fs.write_raw(CAMERAS_NAME, encode_json(cameras_json), "json")
+        with scan.write_fileset(POINTCLOUD, metadata=grid_md) as fs:
+            fs.write_raw(PLY_NAME, ply, "ply")
+            fs.write_raw(VOXELS_NAME, npz.getvalue(), "npz")
+    tick()
+    lap("write", t0)
+    seconds["total"] = round(time.perf_counter() - t_start, 4)
+    return {
+        "scan": scan.id,
+        "points": int(len(points)),
+        "voxels": int(occ.sum()),
+        "voxel_mm": params.voxel_mm,
+        "views": len(ids),
+        "views_used": n_used,
+        "excluded": [ids[i] for i in np.flatnonzero(excluded)],
+        "grid": list(occ.shape),
+        "bbox_mm": np.round(bbox * 1000, 2).tolist(),
+        "bbox_source": source,
+        "min_views": min_views,
+        "poses": poses,
+        "seconds": seconds,
+        "ply": f"{POINTCLOUD}/{PLY_NAME}.ply",
+        "voxels_npz": f"{POINTCLOUD}/{VOXELS_NAME}.npz",
+    }

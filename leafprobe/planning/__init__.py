@@ -1,0 +1,52 @@
+"""Motion planning: leaf poses, collision-free paths, leaf order (``leafprobe plan``).
+
+Positions in a plan are **gimbal-centre** positions in the world (CNC) frame, metres; the CNC
+position is ``HeadKinematics.cnc_position(p)``. Angles are **world** pan and tilt, radians
+(conventions of :mod:`leafprobe.geometry`); the device angles are
+``HeadKinematics.device_angles(pan, tilt)``.
+
+Reference point of the 9 cm photo distance: by default (``photo_reference = "lens"``) the
+**camera lens** is 9 cm from the leaf centroid, so the gimbal centre is 11.5 cm out;
+``photo_reference = "gimbal"`` measures it to the gimbal centre as the published code does.
+The sensor pose puts the gimbal centre ``sensor_gap_m + 25 mm`` (3 cm) out along the normal with
+the tilt flipped by +pi, so the aperture is 5 mm from the leaf and its axis along -n.
+
+==========================  ===============================================================
+name                        what
+==========================  ===============================================================
+:func:`plan`                stage runner: scan -> fileset ``plan`` (``plan.json``, ``plan.png``)
+:func:`plan_leaves`         core: leaf centroids/normals (+ occupancy) -> plan dict
+:class:`PlannerSettings`    plain-number settings of the core (from ``PlanParams``)
+:class:`Occupancy`          clearance queries against the reconstructed plant
+:class:`KeepOut`            the keep-out cylinder; :func:`crosses_exact`, :func:`crosses_sampled`
+:func:`photo_pose`          photo pose for a leaf; :func:`sensor_pose` the sensor pose
+:func:`route`               one validated global move (avoidance arc / raised midpoint, spline)
+:func:`solve_order`         leaf order (Held-Karp, 2-opt + Or-opt)
+:func:`plan_paper`          the published planner (baseline); :func:`count_collisions`
+==========================  ===============================================================
+"""
+
+from leafprobe.planning._core import PlannerSettings, plan_leaves
+from leafprobe.planning._keepout import KeepOut, crosses_exact, crosses_sampled
+from leafprobe.planning._occupancy import Occupancy
+from leafprobe.planning._order import solve_order
+from leafprobe.planning._paper import count_collisions, plan_paper
+from leafprobe.planning._paths import route
+from leafprobe.planning._plan import plan
+from leafprobe.planning._poses import photo_pose, sensor_pose
+
+__all__ = [
+    "plan",
+    "plan_leaves",
+    "PlannerSettings",
+    "Occupancy",
+    "KeepOut",
+    "crosses_exact",
+    "crosses_sampled",
+    "photo_pose",
+    "sensor_pose",
+    "route",
+    "solve_order",
+    "plan_paper",
+    "count_collisions",
+]

@@ -1,0 +1,203 @@
+"""Stage runner of ``leafprobe plan``: read leaves and occupancy, plan, write fileset ``plan``."""
+
+from __future__ import annotations
+
+import io as _io
+import logging
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from leafprobe import io
+from leafprobe.config import PlanParams, RigConfig
+from leafprobe.errors import FilesetMissingError, InputDataError
+from leafprobe.planning._core import PlannerSettings, plan_leaves
+from leafprobe.planning._occupancy import Occupancy
+from leafprobe.store import GROUND_TRUTH, LEAVES, PLAN, POINTCLOUD, File, Fileset, Scan
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["plan", "read_leaves", "read_occupancy", "PLAN_KEYS"]
+
+#: The keys of ``plan.json``, exactly.
+PLAN_KEYS = ("targets", "segments", "unreachable", "path_length_m", "estimated_seconds", "min_clearance_mm")
+_DEFAULT_CENTER = (0.375, 0.35)
+
+
+def _find(fs: Fileset, file_id: str, filename: str) -> File | None:
+    for f in fs.get_files():
+        if f.id == file_id or f.filename == filename:
+            return f
+    return None
+
+
+def read_leaves(scan: Scan, fileset_id: str = LEAVES) -> tuple[list[int], np.ndarray, np.ndarray, list[dict]]:
+    """Leaves of a scan: ids, (N, 3) centroids, (N, 3) normals, and entries that cannot be used.
+
+    Malformed entries (no id, centroid or normal, wrong lengths) are returned as unreachable
+    records with reason ``invalid_input``; a NaN normal is kept (the planner reports it).
+
+    Raises
+    ------
+    FilesetMissingError
+        The scan has no such fileset, or it holds no ``leaves.json``.
+    InputDataError
+        ``leaves.json`` is not a JSON list.
+    """
+    fs = scan.get_fileset(fileset_id)
+    f = _find(fs, "leaves", "leaves.json")
+    if f is None:
+        raise FilesetMissingError(f"fileset '{fileset_id}' of scan '{scan.id}' has no leaves.json; "
+                                  f"re-run `leafprobe segment {scan.path}`")
+    data = io.read_json(f)
+    if not isinstance(data, list):
+        raise InputDataError(f"{f.path} must hold a JSON list of leaves, got {type(data).__name__}")
+    ids, cs, ns, bad = [], [], [], []
+    for k, entry in enumerate(data):
+        lid = entry.get("id", k) if isinstance(entry, dict) else k
+        try:
+            c = np.asarray(entry["centroid_m"], dtype=float).reshape(3)
+            raw = entry["normal"]
+            n = np.asarray([math.nan if v is None else v for v in raw], dtype=float).reshape(3)
+            lid = int(lid)
+        except (KeyError, TypeError, ValueError) as err:
+            bad.append({"leaf_id": lid if isinstance(lid, int) else k, "reason": "invalid_input",
+                        "message": f"leaf entry {k} of {f.path} is malformed ({err!r}); it needs id, "
+                        "centroid_m [x, y, z] and normal [x, y, z]"})
+            continue
+        ids.append(lid)
+        cs.append(c)
+        ns.append(n)
+    return ids, np.reshape(cs, (-1, 3)), np.reshape(ns, (-1, 3)), bad
+
+
+def read_occupancy(scan: Scan, *, cell_m: float = 0.004) -> tuple[Occupancy | None, str, np.ndarray | None]:
+    """The plant's occupancy: ``pointcloud/voxels.npz``, else ``PointCloud.ply``, else the
+    ground-truth mesh of a simulated scan, else None.
+
+    Returns
+    -------
+    occupancy : Occupancy or None
+    source : str
+        Where it came from (``"voxels"``, ``"pointcloud"``, ``"ground_truth"``, ``"none"``).
+    cloud : (M, 3) ndarray or None
+        Points for plotting, metres.
+    """
+    if scan.has_fileset(POINTCLOUD):
+        fs = scan.get_fileset(POINTCLOUD)
+        vox = _find(fs, "voxels", "voxels.npz")
+        ply = _find(fs, "PointCloud", "PointCloud.ply")
+        cloud = io.read_point_cloud(ply)["points"] if ply is not None else None
+        if vox is not None:
+            try:
+                with np.load(_io.BytesIO(vox.read_raw())) as z:
+                    occ = Occupancy.from_voxels(z["occupancy"], z["origin_m"], float(z["voxel_m"]), cell_m=cell_m)
+                return occ, "voxels", cloud if cloud is not None else occ.points
+            except (KeyError, ValueError, OSError) as err:
+                logger.warning("scan '%s': %s is unreadable (%s); using the point cloud", scan.id, vox.path, err)
+        if cloud is not None:
+            return Occupancy.from_points(cloud, cell_m=cell_m), "pointcloud", cloud
+    if scan.has_fileset(GROUND_TRUTH):
+        f = _find(scan.get_fileset(GROUND_TRUTH), "mesh", "mesh.ply")
+        if f is not None:
+            pts = _mesh_samples(f.read_raw())
+            return Occupancy.from_points(pts, cell_m=cell_m), "ground_truth", pts
+    return None, "none", None
+
+
+def _mesh_samples(data: bytes) -> np.ndarray:
+    """Vertices plus area-uniform surface samples of a PLY mesh (units by its header: mm default)."""
+    import trimesh
+
+    pts = io.decode_point_cloud(data, name="mesh.ply")["points"]
+    try:
+        mesh = trimesh.load(_io.BytesIO(data), file_type="ply", process=False)
+        scale = len(pts) and float(np.median(np.linalg.norm(pts, axis=1)) /
+                                   max(np.median(np.linalg.norm(mesh.vertices, axis=1)), 1e-12))
+        samples, _ = trimesh.sample.sample_surface(mesh, 40000, seed=0)
+        return np.concatenate([pts, samples * scale])
+    except Exception:  # noqa: BLE001 - a point-only PLY has no faces to sample
+        return pts
+
+
+def _center(scan: Scan, params: PlanParams) -> tuple[float, float]:
+    if params.keepout_center_m is not None:
+        return tuple(params.keepout_center_m)
+    md = scan.get_metadata("leafprobe", {}) or {}
+    sp = md.get("scan_path") if isinstance(md, dict) else None
+    if isinstance(sp, dict) and sp.get("center_m") is not None:
+        return tuple(float(v) for v in sp["center_m"])
+    return _DEFAULT_CENTER
+
+
+def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = "optimal",
+         plot: bool = False, leaves_from: str = LEAVES,
+         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Plan the leaf visits of a scan and write ``plan.json`` (and ``plan.png``) into fileset ``plan``.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan; reads fileset ``leaves`` (or ``leaves_from``) and, for the occupancy,
+        ``pointcloud`` (``voxels.npz``, else ``PointCloud.ply``) or a simulated scan's ground truth.
+    params : PlanParams
+        The ``[plan]`` configuration section.
+    rig_config : RigConfig
+        Workspace, head kinematics and CNC feed.
+    order : {"optimal", "baseline", "azimuth"}
+        Leaf order (see :func:`~leafprobe.planning.plan_leaves`).
+    plot : bool
+        Also write ``plan.png``.
+    leaves_from : str
+        Fileset holding ``leaves.json`` (``"ground_truth"`` plans from a simulated scan's truth).
+    progress : callable, optional
+        ``progress(done, total)`` over the steps of the stage.
+
+    Returns
+    -------
+    dict
+        The plan (the content of ``plan.json``).
+
+    Raises
+    ------
+    FilesetMissingError
+        No leaves fileset.
+    NoCollisionFreePathError
+        The home position lies in the keep-out, or two reachable leaves cannot be joined.
+    """
+    report = progress or (lambda done, total: None)
+    report(0, 3)
+    ids, cs, ns, bad = read_leaves(scan, leaves_from)
+    if not ids and not bad:
+        logger.warning("scan '%s': %s/leaves.json lists no leaves; the plan has no targets", scan.id, leaves_from)
+    occ, source, cloud = read_occupancy(scan, cell_m=params.occupancy_cell_m)
+    if occ is None:
+        logger.warning("scan '%s' has no point cloud or voxels: the plan avoids only the keep-out cylinder, "
+                       "not the plant itself; run `leafprobe reconstruct %s` first for a safe plan",
+                       scan.id, scan.path)
+    report(1, 3)
+    center = _center(scan, params)
+    settings = PlannerSettings.from_params(params, center_xy=center, speed_m_s=rig_config.speed_m_s)
+    result = plan_leaves(ids, cs, ns, settings=settings, workspace=rig_config.workspace.to_workspace(),
+                         kinematics=rig_config.kinematics.to_kinematics(), occupancy=occ, order=order)
+    for b in bad:
+        logger.warning("%s", b["message"])
+    result["unreachable"] = bad + result["unreachable"]
+    report(2, 3)
+    meta = {"order": order, "occupancy_source": source, "leaves_from": leaves_from,
+            "keepout_center_m": list(center), "params": params.model_dump(mode="json"),
+            "frame": "positions: gimbal centres, world (CNC) frame, metres; angles: world pan/tilt, radians"}
+    with scan.write_fileset(PLAN, metadata=meta) as w:
+        w.write_raw("plan", io.encode_json(result), "json")
+        if plot:
+            from leafprobe.planning._plot import plot_plan
+
+            png = plot_plan(result, centroids=cs, normals=ns, keepout_center_xy=center,
+                            keepout_radius_m=params.keepout_radius_m, keepout_z_m=params.keepout_z_m,
+                            avoid_radius_m=params.avoid_radius_m, cloud=cloud)
+            w.write_raw("plan.png", png, "")  # file id "plan.png": plan.json already has id "plan"
+    report(3, 3)
+    logger.info("scan '%s': %d targets, %d unreachable, %.2f m, %.0f s", scan.id, len(result["targets"]),
+                len(result["unreachable"]), result["path_length_m"], result["estimated_seconds"])
+    return result

@@ -1,0 +1,46 @@
+"""RCOM: ROMI's librcom wire protocol (registry + JSON-RPC over WebSocket), re-implemented.
+
+Wire-compatible with librcom (``reference/robotics.md`` §6): a registry on port 10101 maps topics
+to ``HOST:PORT`` (``register``, ``get``, ``unregister``); a node serves JSON requests
+``{"id", "method", "params"}`` answered with ``result`` or ``error`` ``{code, message}`` (JSON-RPC
+codes, see :mod:`leafprobe.rcom._errors`), and binary frames for JPEG images.
+
+- :class:`RcomServer` + :class:`Method`: a method table served in a background thread.
+- :class:`RcomClient`: a synchronous client (its event loop runs in a thread) with per-call
+  timeouts, by address or by topic through the registry.
+- :class:`RegistryServer`, :class:`RegistryClient`: the registry and its client.
+- The two nodes of the robot (``leafprobe node cnc``, ``leafprobe node gimbal``) are built in
+  :mod:`leafprobe.rcom.nodes`.
+"""
+
+from leafprobe.rcom._client import RcomClient
+from leafprobe.rcom._errors import (
+    RcomConnectionError,
+    RcomDeviceLostError,
+    RcomError,
+    RcomInvalidParamsError,
+    RcomMethodNotFoundError,
+    RcomRemoteError,
+    RcomTimeoutError,
+    device_error_from,
+)
+from leafprobe.rcom._registry import DEFAULT_REGISTRY_PORT, RegistryClient, RegistryServer
+from leafprobe.rcom._server import InvalidParams, Method, RcomServer
+
+__all__ = [
+    "RcomClient",
+    "RcomServer",
+    "Method",
+    "InvalidParams",
+    "RegistryServer",
+    "RegistryClient",
+    "DEFAULT_REGISTRY_PORT",
+    "RcomError",
+    "RcomTimeoutError",
+    "RcomConnectionError",
+    "RcomInvalidParamsError",
+    "RcomMethodNotFoundError",
+    "RcomDeviceLostError",
+    "RcomRemoteError",
+    "device_error_from",
+]

@@ -1,0 +1,86 @@
+"""Shared plumbing of the RCOM device backends (``devices/*/rcom.py``)."""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any, Iterator
+
+from leafprobe.devices._base import DeviceBase
+from leafprobe.errors import DeviceNotConnectedError
+from leafprobe.rcom._client import RcomClient
+from leafprobe.rcom._errors import RcomError, device_error_from
+
+__all__ = ["RcomDevice", "translate_errors"]
+
+
+@contextlib.contextmanager
+def translate_errors() -> Iterator[None]:
+    """Re-raise an :class:`RcomError` as the leafprobe device error the node named in it."""
+    try:
+        yield
+    except RcomError as err:
+        translated = device_error_from(err)
+        if translated is err:
+            raise
+        raise translated from err
+
+
+class RcomDevice(DeviceBase):
+    """A device backend talking to an RCOM node found through the registry.
+
+    Parameters
+    ----------
+    topic : str
+        Registry topic of the node (``"cnc"``, ``"gimbal"``).
+    registry : str
+        Registry ``HOST:PORT``.
+    timeout_s : float
+        Default per-call timeout, seconds (motions get an estimate-based timeout on top).
+    name : str
+        Device name for logs and messages.
+    """
+
+    def __init__(self, *, topic: str, registry: str, timeout_s: float, name: str) -> None:
+        super().__init__(name)
+        self.topic = topic
+        self.registry = registry
+        self.timeout_s = float(timeout_s)
+        self._client: RcomClient | None = None
+
+    def _connect(self) -> None:
+        client = RcomClient(topic=self.topic, registry=self.registry, timeout_s=self.timeout_s,
+                            client_id=self.name)
+        with translate_errors():
+            client.connect()
+        self._client = client
+        try:
+            self._on_connect()
+        except BaseException:
+            client.close()
+            self._client = None
+            raise
+
+    def _on_connect(self) -> None:
+        """Hook: read what the backend needs from the node once connected."""
+
+    def _close(self) -> None:
+        client, self._client = self._client, None
+        if client is not None:
+            client.close()
+
+    def _call(self, method: str, params: dict | None = None, *, timeout_s: float | None = None) -> Any:
+        if self._client is None:
+            raise DeviceNotConnectedError(f"{self.name}: not connected; call connect() first")
+        with translate_errors():
+            return self._client.call(method, params, timeout_s=timeout_s)
+
+    def _call_binary(self, method: str, params: dict | None = None, *, timeout_s: float | None = None) -> bytes:
+        if self._client is None:
+            raise DeviceNotConnectedError(f"{self.name}: not connected; call connect() first")
+        with translate_errors():
+            return self._client.call_binary(method, params, timeout_s=timeout_s)
+
+    @property
+    def address(self) -> str | None:
+        """The node's ``HOST:PORT`` (after :meth:`connect`)."""
+        return self._client.address if self._client is not None else None

@@ -1,0 +1,511 @@
+"""Seeded, parametrised plant generator of the digital twin: Pilea and Chenopodium in a pot.
+
+:func:`generate_plant` builds one plant as a triangle mesh in the world (CNC) frame, metres, with
+per-face labels and per-leaf ground truth:
+
+- ``pilea`` (*Pilea peperomioides*): a short central stem; round, peltate, slightly cupped leaves
+  on long petioles that attach under the middle of the blade, arranged by the golden angle; older
+  (lower) leaves are larger and on longer petioles.
+- ``chenopodium`` (*Chenopodium album*): one or two upright stems; alternate ovate-rhomboid,
+  slightly toothed leaves on short petioles; the leaves shrink towards the tip, where a few small
+  young leaves sit.
+
+Both stand in a dark plastic pot (rim at ``base_z_m``) filled with soil. Leaves vary in size,
+tilt, azimuth and curvature; upper leaves overlap lower ones in most views. Leaves never touch
+each other: every pair of leaf meshes keeps a vertex clearance larger than the sum of their mesh
+spacings (:func:`leafprobe.sim._mesh.max_circumradius`), which makes an intersection impossible.
+
+Face labels: ``face_part`` uses :class:`Part`; ``face_leaf_id`` is the leaf id (0, 1, ...) for
+leaf faces and -1 for stem, petiole, pot and soil faces. Leaf blade faces are wound so that their
+normals point out of the upper (adaxial) side.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any, Callable, Literal
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from leafprobe.errors import ConfigError
+from leafprobe.sim._mesh import frame_from_normal, max_circumradius, revolve, star_blade, tube
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["Plant", "LeafTruth", "Part", "PLANT_KINDS", "generate_plant", "POT_HEIGHT_M"]
+
+#: Plant kinds :func:`generate_plant` knows.
+PLANT_KINDS = ("pilea", "chenopodium")
+#: Pot height below the rim (metres); the floor is at ``base_z_m - POT_HEIGHT_M``.
+POT_HEIGHT_M = 0.095
+_POT_TOP_R = 0.055
+_POT_BOTTOM_R = 0.042
+_SOIL_DEPTH = 0.012
+_DEFAULT_LEAVES = {"pilea": 9, "chenopodium": 11}
+_MAX_LEAVES = 40
+_STATES = ("dark-acclimated", "light-stressed")
+
+
+class Part(IntEnum):
+    """Labels of the scene's parts (per face in :class:`Plant`, per pixel in renders)."""
+
+    NONE = 0  #: nothing (black background); renders only
+    LEAF = 1
+    STEM = 2  #: stems and petioles
+    POT = 3
+    SOIL = 4
+    FLOOR = 5  #: the floor plane; renders only
+
+
+@dataclass
+class LeafTruth:
+    """Ground truth of one leaf (world frame, metres).
+
+    Attributes
+    ----------
+    id : int
+        Leaf id, equal to the ``face_leaf_id`` of its faces.
+    centroid_m : (3,) float64 ndarray
+        A point on the leaf surface, in the middle of the blade (the blade mesh's centre vertex).
+    normal : (3,) float64 ndarray
+        Unit normal of the blade at ``centroid_m``, out of the upper side.
+    area_m2 : float
+        One-sided area of the blade, square metres.
+    physiology : dict
+        The leaf's physiological state (``state`` and the fluorescence model's parameters), from
+        :func:`leafprobe.sim.physiology.sample_leaf_physiology`.
+    """
+
+    id: int
+    centroid_m: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    area_m2: float
+    physiology: dict[str, Any]
+
+    def to_json(self) -> dict:
+        """The ``leaves.json`` entry (see docs/architecture.md)."""
+        return {
+            "id": int(self.id),
+            "centroid_m": [float(v) for v in self.centroid_m],
+            "normal": [float(v) for v in self.normal],
+            "area_m2": float(self.area_m2),
+            "physiology": self.physiology,
+        }
+
+
+@dataclass
+class Plant:
+    """A generated plant with its pot and soil.
+
+    Attributes
+    ----------
+    kind : str
+        ``"pilea"`` or ``"chenopodium"``.
+    seed : int
+        Seed it was generated from.
+    mesh : trimesh.Trimesh
+        The whole scene except the floor, metres, world frame.
+    face_leaf_id : (F,) int32 ndarray
+        Leaf id per face, -1 for stem, petiole, pot and soil.
+    face_part : (F,) int8 ndarray
+        :class:`Part` per face.
+    vertex_uv : (V, 2) float32 ndarray
+        Flat local coordinates (metres) per vertex: in the blade's own frame for leaf vertices
+        (centre at 0), zero elsewhere; used for textures.
+    leaves : list of LeafTruth
+        Ground truth per leaf, ordered by id.
+    center_m : (2,) tuple
+        Plant axis (x, y), metres.
+    base_z_m : float
+        Height of the pot rim, metres.
+    """
+
+    kind: str
+    seed: int
+    mesh: trimesh.Trimesh
+    face_leaf_id: NDArray[np.int32]
+    face_part: NDArray[np.int8]
+    vertex_uv: NDArray[np.float32]
+    leaves: list[LeafTruth]
+    center_m: tuple[float, float]
+    base_z_m: float
+
+    @property
+    def floor_z_m(self) -> float:
+        """Height of the floor the pot stands on, metres."""
+        return self.base_z_m - POT_HEIGHT_M
+
+    def leaf_mesh(self, leaf_id: int) -> trimesh.Trimesh:
+        """The blade of one leaf as its own mesh (metres)."""
+        sel = np.flatnonzero(self.face_leaf_id == leaf_id)
+        return self.mesh.submesh([sel], append=True, repair=False)
+
+
+# ----------------------------------------------------------------------------- assembly helpers
+class _Builder:
+    """Collects parts and checks the leaf clearance."""
+
+    def __init__(self) -> None:
+        self.verts: list[NDArray] = []
+        self.faces: list[NDArray] = []
+        self.part: list[NDArray] = []
+        self.leaf: list[NDArray] = []
+        self.uv: list[NDArray] = []
+        self.nv = 0
+        # obstacles for the clearance check: (points, spacing, owner leaf id or -1)
+        self.obstacles: list[tuple[cKDTree, float, int, bool]] = []
+
+    def add(self, v: NDArray, f: NDArray, part: Part, leaf_id: int = -1, uv: NDArray | None = None) -> None:
+        self.verts.append(v)
+        self.faces.append(f + self.nv)
+        self.part.append(np.full(len(f), int(part), dtype=np.int8))
+        self.leaf.append(np.full(len(f), leaf_id, dtype=np.int32))
+        self.uv.append(np.zeros((len(v), 2)) if uv is None else uv)
+        self.nv += len(v)
+
+    def clear_of(self, points: NDArray, spacing: float, owner: int, is_leaf: bool, margin: float) -> bool:
+        """Whether ``points`` keep clear of every obstacle that could intersect them."""
+        for tree, sp, other, other_leaf in self.obstacles:
+            if other == owner:
+                continue
+            if not (is_leaf or other_leaf):
+                continue  # stems and petioles may touch each other (they join at the stem)
+            d, _ = tree.query(points, k=1, distance_upper_bound=spacing + sp + margin)
+            if np.any(np.isfinite(d)):
+                return False
+        return True
+
+    def add_obstacle(self, points: NDArray, spacing: float, owner: int, is_leaf: bool) -> None:
+        self.obstacles.append((cKDTree(points), spacing, owner, is_leaf))
+
+
+def _bezier(p0: NDArray, p1: NDArray, p2: NDArray, n: int) -> NDArray:
+    t = np.linspace(0, 1, n)[:, None]
+    return (1 - t) ** 2 * p0 + 2 * (1 - t) * t * p1 + t**2 * p2
+
+
+def _unit(v: NDArray) -> NDArray:
+    return v / np.linalg.norm(v)
+
+
+def _pot_and_soil(b: _Builder, center: tuple[float, float], base_z: float, rng: np.random.Generator) -> float:
+    """Add pot and soil; return the soil surface height."""
+    top, bot, h = _POT_TOP_R, _POT_BOTTOM_R, POT_HEIGHT_M
+    soil_z = base_z - _SOIL_DEPTH
+    wall = 0.0025
+    profile = np.array([
+        [bot, base_z - h],
+        [top - 0.001, base_z - 0.008],
+        [top + 0.002, base_z - 0.007],  # the rim bead
+        [top + 0.002, base_z - 0.001],
+        [top - 0.0005, base_z],
+        [top - wall, base_z - 0.002],
+        [top - wall - 0.0009, soil_z - 0.001],
+    ])
+    v, f = revolve(profile, center=center, sectors=72)
+    b.add(v, f, Part.POT)
+    # soil: a bumpy disc
+    r_soil = top - wall - 0.0009
+    rings, sectors = 10, 72
+    outline = lambda th: np.full_like(th, r_soil)  # noqa: E731
+    phases = rng.uniform(0, 2 * np.pi, 6)
+    freqs = rng.uniform(150, 400, 6)
+
+    def bumps(x: NDArray, y: NDArray) -> NDArray:
+        z = np.zeros_like(x)
+        for k in range(3):
+            z += 0.0012 * np.sin(freqs[k] * x + phases[k]) * np.sin(freqs[k + 3] * y + phases[k + 3])
+        return z
+
+    v, f, uv = star_blade(outline, rings=rings, sectors=sectors, height=bumps)
+    v[:, 2] -= v[1 + (rings - 1) * sectors:, 2].mean()  # margin at soil_z on average
+    v = v + [center[0], center[1], soil_z]
+    b.add(v, f, Part.SOIL)
+    return soil_z
+
+
+def _leaf_physiology(n: int, rng: np.random.Generator) -> list[dict]:
+    """Per-leaf physiology, both states mixed across the plant."""
+    from leafprobe.sim.physiology import sample_leaf_physiology
+
+    n_stressed = int(rng.integers(1, n)) if n > 1 else int(rng.integers(0, 2))
+    states = np.array([_STATES[1]] * n_stressed + [_STATES[0]] * (n - n_stressed))
+    rng.shuffle(states)
+    out = []
+    for state in states:
+        phys = dict(sample_leaf_physiology(str(state), rng))
+        phys.setdefault("state", str(state))
+        out.append(phys)
+    return out
+
+
+def _place_blade(b: _Builder, leaf_id: int, vl: NDArray, fl: NDArray, uvl: NDArray, frame: NDArray,
+                 origin: NDArray, petiole: NDArray | None, petiole_r: float, margin: float) -> bool:
+    """Transform a blade to the world, check the clearance of blade and petiole, add both."""
+    vw = vl @ frame.T + origin
+    spacing = max_circumradius(vw, fl)
+    if not b.clear_of(vw, spacing, leaf_id, True, margin):
+        return False
+    pet = None
+    if petiole is not None:
+        pv, pf = tube(petiole, petiole_r, sides=8, cap_start=False, cap_end=False)
+        psp = max_circumradius(pv, pf)
+        if not b.clear_of(pv, psp, leaf_id, False, margin):
+            return False
+        pet = (pv, pf, psp)
+    b.add(vw, fl, Part.LEAF, leaf_id, uvl)
+    b.add_obstacle(vw, spacing, leaf_id, True)
+    if pet is not None:
+        b.add(pet[0], pet[1], Part.STEM)
+        b.add_obstacle(pet[0], pet[2], leaf_id, False)
+    return True
+
+
+# ------------------------------------------------------------------------------------- species
+def _pilea(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
+           margin: float) -> list[tuple[NDArray, NDArray]]:
+    stem_h = rng.uniform(0.05, 0.08)
+    lean = rng.normal(0, 0.004, 2)
+    top = np.array([center[0] + lean[0], center[1] + lean[1], soil_z + stem_h])
+    bottom = np.array([center[0], center[1], soil_z - 0.003])
+    stem_path = _bezier(bottom, (bottom + top) / 2 + [0, 0, 0.005], top, 24)
+    sv, sf = tube(stem_path, np.linspace(0.0055, 0.0035, 24), sides=10, cap_end=True)
+    b.add(sv, sf, Part.STEM)
+    b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+    golden = np.deg2rad(137.5)
+    az0 = rng.uniform(0, 2 * np.pi)
+    placed: list[tuple[NDArray, NDArray]] = []
+    leaf_id = 0
+    for i in range(n):
+        age = 1.0 - i / max(n - 1, 1)  # 1 = oldest (lowest), 0 = youngest (top)
+        ok = False
+        for attempt in range(60):
+            relax = attempt / 60
+            s = np.clip(0.25 + 0.7 * (1 - age) + rng.normal(0, 0.05), 0.1, 1.0)
+            node = stem_path[0] + s * (stem_path[-1] - stem_path[0])
+            az = az0 + i * golden + rng.normal(0, 0.25 + 0.6 * relax)
+            radius = float(np.clip(rng.uniform(0.016, 0.024) + 0.014 * age, 0.012, 0.038) * (1 - 0.3 * relax))
+            reach = rng.uniform(0.045, 0.075) + 0.035 * age
+            rise = rng.uniform(0.02, 0.09) + 0.02 * (1 - age) + relax * rng.uniform(0, 0.05)
+            dirh = np.array([np.cos(az), np.sin(az), 0.0])
+            centre = node + reach * dirh + [0, 0, rise]
+            centre[2] = np.clip(centre[2], -0.295, -0.14)
+            # the leaf faces up and outward
+            tilt = rng.uniform(np.deg2rad(8), np.deg2rad(45))
+            t_az = az + rng.normal(0, 0.5)
+            normal = np.array([np.sin(tilt) * np.cos(t_az), np.sin(tilt) * np.sin(t_az), np.cos(tilt)])
+            cup = rng.uniform(0.05, 0.16) * radius  # rim raised this much above the centre
+            c = cup / radius**2
+            e = rng.uniform(-0.4, 0.4) * c
+            ph = rng.uniform(0, np.pi)
+            ecc = rng.uniform(0.9, 1.0)
+            outline = lambda th, r=radius, q=ecc: r * q / np.sqrt((q * np.cos(th)) ** 2 + np.sin(th) ** 2)  # noqa: E731
+
+            def height(x, y, c=c, e=e, ph=ph):
+                r2 = x * x + y * y
+                th = np.arctan2(y, x)
+                return c * r2 + e * r2 * np.cos(2 * th + ph)
+
+            vl, fl, uvl = star_blade(outline, rings=9, sectors=56, height=height)
+            spin = rng.uniform(0, 2 * np.pi)
+            frame = frame_from_normal(normal, np.array([np.cos(spin), np.sin(spin), 0.0]))
+            # the petiole arches from the node up to the underside of the blade centre
+            under = centre - 0.0015 * normal
+            ctrl = node + 0.6 * reach * dirh + [0, 0, 0.25 * rise]
+            ctrl = 0.5 * (ctrl + (under - 0.02 * normal))
+            pet = _bezier(node, ctrl, under, 24)
+            if _place_blade(b, leaf_id, vl, fl, uvl, frame, centre, pet, 0.0013, margin):
+                placed.append((centre, frame[:, 2]))
+                ok = True
+                break
+        if not ok:
+            raise ConfigError(
+                f"cannot fit {n} pilea leaves without contact (leaf {i} failed); use fewer --leaves"
+            )
+        leaf_id += 1
+    return placed
+
+
+def _rhomboid_outline(length: float, width: float, x_c: float, teeth: float, rng: np.random.Generator
+                      ) -> Callable[[NDArray], NDArray]:
+    """Margin ``R(theta)`` of an ovate-rhomboid blade seen from its centre at ``x_c`` on the
+    midrib (blade base at x = 0, tip at x = length)."""
+    s = np.linspace(0, 1, 400)
+    peak = rng.uniform(0.3, 0.42)
+    w = np.where(s < peak, np.sin(0.5 * np.pi * np.clip(s / peak, 0, 1)) ** 0.8,
+                 np.clip(1 - (s - peak) / (1 - peak), 0, 1) ** 1.15)
+    half = 0.5 * width * w
+    n_teeth = rng.integers(5, 9)
+    half = half * (1 + teeth * np.abs(np.sin(np.pi * n_teeth * s)) * (s > 0.2) * (s < 0.9))
+    xs = np.concatenate([s * length, (s * length)[::-1]]) - x_c
+    ys = np.concatenate([half, -half[::-1]])
+    th = np.mod(np.arctan2(ys, xs), 2 * np.pi)
+    rr = np.hypot(xs, ys)
+    order = np.argsort(th)
+    th, rr = th[order], rr[order]
+    th = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
+    rr = np.concatenate([rr, rr, rr])
+
+    def outline(theta: NDArray) -> NDArray:
+        return np.maximum(np.interp(np.mod(theta, 2 * np.pi), th, rr), 0.15 * width)
+
+    return outline
+
+
+def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
+                 margin: float) -> list[tuple[NDArray, NDArray]]:
+    n_stems = 1 if n < 8 or rng.random() < 0.5 else 2
+    stems = []
+    for k in range(n_stems):
+        off = np.zeros(2) if k == 0 else rng.normal(0, 1, 2)
+        if k:
+            off = 0.022 * off / np.linalg.norm(off)
+        height = rng.uniform(0.15, 0.18) if k == 0 else rng.uniform(0.10, 0.14)
+        lean = rng.normal(0, 0.012, 2) + 0.6 * off
+        base = np.array([center[0] + off[0], center[1] + off[1], soil_z - 0.003])
+        tip = base + [lean[0], lean[1], height]
+        tip[2] = min(tip[2], -0.125)
+        mid = 0.5 * (base + tip) + np.r_[rng.normal(0, 0.006, 2), 0.0]
+        path = _bezier(base, mid, tip, 60)
+        sv, sf = tube(path, np.linspace(0.0032, 0.0013, 60), sides=8, cap_end=True)
+        b.add(sv, sf, Part.STEM)
+        b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+        stems.append(path)
+    share = [n] if n_stems == 1 else [n - n // 3, n // 3]
+    placed: list[tuple[NDArray, NDArray]] = []
+    leaf_id = 0
+    for path, m in zip(stems, share):
+        az0 = rng.uniform(0, 2 * np.pi)
+        seg = np.cumsum(np.r_[0, np.linalg.norm(np.diff(path, axis=0), axis=1)])
+        for j in range(m):
+            frac = j / max(m - 1, 1)  # 0 = lowest, 1 = tip
+            ok = False
+            for attempt in range(60):
+                relax = attempt / 60
+                s = 0.3 + 0.68 * frac + rng.normal(0, 0.02)
+                s = float(np.clip(s, 0.2, 0.99))
+                node = np.array([np.interp(s * seg[-1], seg, path[:, d]) for d in range(3)])
+                az = az0 + j * np.deg2rad(137.5) + rng.normal(0, 0.2 + 0.8 * relax)
+                young = frac > 0.8
+                length = (rng.uniform(0.008, 0.016) if young else
+                          rng.uniform(0.035, 0.055) * (1 - 0.55 * frac)) * (1 - 0.35 * relax)
+                width = length * rng.uniform(0.6, 0.85)
+                pet_len = length * rng.uniform(0.25, 0.5)
+                pet_el = rng.uniform(np.deg2rad(25), np.deg2rad(60))
+                dirh = np.array([np.cos(az), np.sin(az), 0.0])
+                pet_dir = np.cos(pet_el) * dirh + [0, 0, np.sin(pet_el)]
+                base = node + pet_len * pet_dir + 0.002 * dirh
+                blade_el = rng.uniform(np.deg2rad(-25), np.deg2rad(35)) if not young else rng.uniform(0.4, 1.1)
+                axis = np.cos(blade_el) * dirh + [0, 0, np.sin(blade_el)]
+                side = _unit(np.cross([0, 0, 1.0], axis))
+                roll = rng.normal(0, 0.25)
+                up = _unit(np.cross(axis, side))
+                normal = np.cos(roll) * up + np.sin(roll) * side
+                x_c = 0.42 * length
+                centre = base + x_c * axis
+                if not (-0.30 < centre[2] < -0.115):
+                    logger.debug("leaf %d attempt %d: centre z %.3f out of range", leaf_id, attempt, centre[2])
+                    continue
+                arch = rng.uniform(0.3, 1.6) / length  # midrib arching (1/m)
+                fold = rng.uniform(0.0, 1.6) / width   # halves folded up (1/m)
+                outline = _rhomboid_outline(length, width, x_c, rng.uniform(0.0, 0.06), rng)
+
+                def height(x, y, a=arch, f=fold):
+                    return -0.5 * a * x * x + 0.5 * f * y * y
+
+                rings = 7 if young else 10
+                vl, fl, uvl = star_blade(outline, rings=rings, sectors=48, height=height)
+                frame = frame_from_normal(normal, axis)
+                blade_base = centre + frame @ np.array([-x_c, 0.0, height(np.array(-x_c), np.array(0.0))])
+                pet = _bezier(node, node + 0.5 * pet_len * pet_dir, blade_base, 8)
+                if _place_blade(b, leaf_id, vl, fl, uvl, frame, centre, pet, 0.0009, margin):
+                    placed.append((centre, frame[:, 2]))
+                    ok = True
+                    break
+            if not ok:
+                raise ConfigError(
+                    f"cannot fit {n} chenopodium leaves without contact (leaf {leaf_id} failed); use fewer --leaves"
+                )
+            leaf_id += 1
+    return placed
+
+
+# ------------------------------------------------------------------------------------ generator
+def generate_plant(
+    kind: Literal["pilea", "chenopodium"] | str,
+    *,
+    seed: int,
+    leaves: int | None = None,
+    center_m: tuple[float, float] = (0.375, 0.35),
+    base_z_m: float = -0.315,
+    clearance_m: float = 0.001,
+) -> Plant:
+    """Generate a plant, its pot and soil, seeded and reproducible.
+
+    Parameters
+    ----------
+    kind : {"pilea", "chenopodium"}
+        Species model (see the module docstring).
+    seed : int
+        Seed of the generator; the same arguments give the same plant.
+    leaves : int, optional
+        Number of leaves (1 to 40); default 9 for pilea, 11 for chenopodium.
+    center_m : (2,) tuple of float
+        Plant axis (x, y) in the world frame, metres (the scan path's ``center_m``).
+    base_z_m : float
+        Height of the pot rim, metres (the scan path's ``plant_base_z_m``); the leaves end up
+        between about 0.02 and 0.19 m above it.
+    clearance_m : float
+        Extra gap (metres) kept between any two leaves beyond their mesh spacing.
+
+    Returns
+    -------
+    Plant
+
+    Raises
+    ------
+    ConfigError
+        Unknown ``kind``, a leaf count outside 1-40, or leaves that cannot be placed without
+        touching each other.
+    """
+    if kind not in PLANT_KINDS:
+        raise ConfigError(f"unknown plant type {kind!r}; use one of {', '.join(PLANT_KINDS)}")
+    n = _DEFAULT_LEAVES[kind] if leaves is None else int(leaves)
+    if not 1 <= n <= _MAX_LEAVES:
+        raise ConfigError(f"--leaves must be between 1 and {_MAX_LEAVES}, got {leaves}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), PLANT_KINDS.index(kind)]))
+    geo_rng, phys_rng = rng.spawn(2)
+    center = np.array([float(center_m[0]), float(center_m[1])])
+    b = _Builder()
+    soil_z = _pot_and_soil(b, (center[0], center[1]), float(base_z_m), geo_rng)
+    # positions were designed for the default rim height; shift them with base_z_m
+    dz = float(base_z_m) - (-0.315)
+    grow = _pilea if kind == "pilea" else _chenopodium
+    soil_ref = soil_z - dz
+    placed = grow(b, n, center, soil_ref, geo_rng, clearance_m)
+    vertices = np.concatenate(b.verts)
+    faces = np.concatenate(b.faces)
+    face_part = np.concatenate(b.part)
+    face_leaf = np.concatenate(b.leaf)
+    uv = np.concatenate(b.uv).astype(np.float32)
+    # everything but pot and soil was built at the reference height
+    shift = np.zeros(len(vertices), dtype=bool)
+    for f_mask in (face_part == Part.LEAF, face_part == Part.STEM):
+        shift[np.unique(faces[f_mask])] = True
+    vertices[shift, 2] += dz
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    physiology = _leaf_physiology(n, phys_rng)
+    area = np.bincount(face_leaf[face_leaf >= 0], weights=mesh.area_faces[face_leaf >= 0], minlength=n)
+    truths = []
+    for i, (centre, normal) in enumerate(placed):
+        c = np.array(centre, dtype=float) + [0, 0, dz]
+        truths.append(LeafTruth(i, c, _unit(np.asarray(normal, dtype=float)), float(area[i]), physiology[i]))
+    logger.debug("generated %s seed %d: %d leaves, %d faces", kind, seed, n, len(faces))
+    return Plant(kind=kind, seed=int(seed), mesh=mesh, face_leaf_id=face_leaf, face_part=face_part,
+                 vertex_uv=uv, leaves=truths, center_m=(float(center[0]), float(center[1])),
+                 base_z_m=float(base_z_m))

@@ -1,0 +1,168 @@
+"""What the viewer shows of a scan, read from the filesets the runners wrote (nothing computed).
+
+:func:`load_scan_view` gathers the point cloud, the leaf segmentation, the analysis and the
+measurements of one scan into a :class:`ScanView`; any stage not run yet is simply absent, and
+``ScanView.missing`` says which command produces it.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from leafprobe.errors import LeafprobeError
+from leafprobe.io import read_json, read_point_cloud
+from leafprobe.store import ANALYSIS, LEAVES, MEASUREMENTS, POINTCLOUD, PRODUCED_BY, Scan
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ScanView", "LeafView", "load_scan_view", "MAX_POINTS"]
+
+#: Points sent to the browser at most (the cloud is subsampled with a fixed seed).
+MAX_POINTS = 30000
+#: Per-leaf values the viewer can colour by, in menu order (keys of the analysis' leaf summaries).
+COLOUR_KEYS = ("stress_ratio", "fv_fm", "phi_psii", "npq")
+
+
+@dataclass
+class LeafView:
+    """One leaf: geometry from ``leaves.json``, numbers from ``analysis.json``, files from
+    ``measurements``."""
+
+    id: int
+    centroid_m: NDArray[np.float64]
+    normal: NDArray[np.float64]
+    area_m2: float
+    values: dict[str, float] = field(default_factory=dict)
+    spreads: dict[str, float] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)
+    photo_jpeg: bytes | None = None
+    traces: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def photo_data_uri(self) -> str | None:
+        if self.photo_jpeg is None:
+            return None
+        return "data:image/jpeg;base64," + base64.b64encode(self.photo_jpeg).decode("ascii")
+
+
+@dataclass
+class ScanView:
+    """Everything the viewer shows of one scan (metres, world frame)."""
+
+    scan_id: str
+    points: NDArray[np.float64] | None = None
+    instance: NDArray[np.int64] | None = None
+    leaves: dict[int, LeafView] = field(default_factory=dict)
+    plant: dict[str, Any] = field(default_factory=dict)
+    missing: list[str] = field(default_factory=list)
+
+
+def _leaf_summaries(analysis: dict) -> dict[int, dict]:
+    """Per-leaf summaries of ``analysis.json``, keyed by leaf id."""
+    leaves = analysis.get("leaves", [])
+    if isinstance(leaves, dict):
+        leaves = [dict(v, leaf_id=k) if "leaf_id" not in v else v for k, v in leaves.items()]
+    return {int(entry["leaf_id"]): entry for entry in leaves if "leaf_id" in entry}
+
+
+def _value(entry: dict, key: str) -> tuple[float | None, float | None]:
+    """``(mean, spread)`` of a parameter in a leaf summary; accepts ``{key: {mean, std}}`` or
+    ``{key: number}`` under ``parameters`` or at the top level."""
+    for holder in (entry.get("parameters", {}), entry):
+        v = holder.get(key) if isinstance(holder, dict) else None
+        if isinstance(v, dict) and v.get("mean") is not None:
+            return float(v["mean"]), (float(v["std"]) if v.get("std") is not None else None)
+        if isinstance(v, (int, float)):
+            return float(v), None
+    return None, None
+
+
+def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -> ScanView:
+    """Read what the viewer shows of ``scan``.
+
+    Parameters
+    ----------
+    scan : Scan
+    max_points : int
+        Subsample the cloud to at most this many points (fixed ``seed``).
+
+    Returns
+    -------
+    ScanView
+    """
+    view = ScanView(scan.id)
+    rng = np.random.default_rng(seed)
+    if scan.has_fileset(LEAVES) and scan.get_fileset(LEAVES).has_file("segmented"):
+        cloud = read_point_cloud(scan.get_fileset(LEAVES).get_file("segmented"))
+        view.instance = np.asarray(cloud.get("instance", np.full(len(cloud["points"]), -1)), dtype=np.int64)
+        view.points = cloud["points"]
+    elif scan.has_fileset(POINTCLOUD):
+        view.points = read_point_cloud(scan.get_fileset(POINTCLOUD).get_file("PointCloud"))["points"]
+    else:
+        view.missing.append(f"point cloud (run `leafprobe {PRODUCED_BY[POINTCLOUD]}`)")
+    if view.points is not None and len(view.points) > max_points:
+        keep = np.sort(rng.choice(len(view.points), max_points, replace=False))
+        view.points = view.points[keep]
+        if view.instance is not None:
+            view.instance = view.instance[keep]
+
+    if scan.has_fileset(LEAVES):
+        for leaf in read_json(scan.get_fileset(LEAVES).get_file("leaves")):
+            lid = int(leaf["id"])
+            view.leaves[lid] = LeafView(lid, np.asarray(leaf["centroid_m"], float), np.asarray(leaf["normal"], float),
+                                        float(leaf.get("area_m2", 0.0)), flags=list(leaf.get("flags", [])))
+    else:
+        view.missing.append(f"leaves (run `leafprobe {PRODUCED_BY[LEAVES]}`)")
+
+    if scan.has_fileset(ANALYSIS):
+        analysis = read_json(scan.get_fileset(ANALYSIS).get_file("analysis"))
+        view.plant = analysis.get("plant", {})
+        for lid, entry in _leaf_summaries(analysis).items():
+            leaf = view.leaves.get(lid)
+            if leaf is None:
+                continue
+            for key in COLOUR_KEYS:
+                mean, spread = _value(entry, key)
+                if mean is not None:
+                    leaf.values[key] = mean
+                    if spread is not None:
+                        leaf.spreads[key] = spread
+            leaf.flags += [f for f in entry.get("flags", []) if f not in leaf.flags]
+    else:
+        view.missing.append(f"analysis (run `leafprobe {PRODUCED_BY[ANALYSIS]}`)")
+
+    if scan.has_fileset(MEASUREMENTS):
+        for f in scan.get_fileset(MEASUREMENTS).get_files():
+            lid = f.get_metadata("leaf_id")
+            if lid is None or int(lid) not in view.leaves:
+                continue
+            leaf = view.leaves[int(lid)]
+            try:
+                if f.id.endswith("_photo"):
+                    leaf.photo_jpeg = f.read_raw()
+                elif f.ext == "json":
+                    data = json.loads(f.read_raw())
+                    leaf.traces.append({"location": f.get_metadata("location"), **_trace_xy(data)})
+            except (LeafprobeError, ValueError, KeyError) as err:
+                logger.warning("skipping unreadable measurement %s: %s", f.path, err)
+    else:
+        view.missing.append(f"measurements (run `leafprobe {PRODUCED_BY[MEASUREMENTS]}`)")
+    for leaf in view.leaves.values():
+        leaf.traces.sort(key=lambda t: (t["location"] is None, t["location"]))
+    return view
+
+
+def _trace_xy(data: dict) -> dict[str, list[float]]:
+    """Times (s) and fluorescence of a stored trace, from the trace's own time stamps."""
+    from leafprobe.fluorescence import Trace
+
+    trace = Trace.from_json(json.dumps(data))
+    return {"time_s": np.asarray(trace.time_s, float).tolist(),
+            "fluorescence": np.asarray(trace.fluorescence, float).tolist()}

@@ -1,0 +1,87 @@
+"""RcomCNC: the CNC Protocol over an in-process CNC node (SimCNC behind it)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from leafprobe.config import RcomBackend, RigConfig, WorkspaceConfig
+from leafprobe.devices.cnc.base import CNC
+from leafprobe.devices.cnc.rcom import RcomCNC
+from leafprobe.devices.cnc.sim import SimCNC
+from leafprobe.errors import DeviceNotConnectedError, PositionLostError, WorkspaceLimitError
+from leafprobe.geometry import Workspace
+from leafprobe.rcom import RcomConnectionError, RcomInvalidParamsError, RegistryServer
+from leafprobe.rcom.nodes import DeviceGuard, cnc_methods, local_node
+
+
+@pytest.fixture()
+def node():
+    with RegistryServer(port=0) as reg:
+        sims: list[SimCNC] = []
+
+        def opener() -> SimCNC:
+            sims.append(SimCNC(workspace=Workspace(), max_speed_m_s=0.2))
+            return sims[-1]
+
+        guard = DeviceGuard("cnc", opener)
+        guard.open()
+        with local_node(cnc_methods(guard, workspace=Workspace(), max_speed_m_s=0.2), topic="cnc",
+                        registry=reg.address):
+            yield reg.address, sims
+        guard.close()
+
+
+def _cnc(registry: str, **rig) -> RcomCNC:
+    return RcomCNC.from_config(RcomBackend(topic="cnc", registry=registry), RigConfig(**rig))
+
+
+def test_protocol_through_the_node(node):
+    registry, sims = node
+    cnc = _cnc(registry)
+    assert isinstance(cnc, CNC)
+    with pytest.raises(DeviceNotConnectedError):
+        cnc.get_position()
+    with cnc:
+        assert cnc.is_homed is False
+        with pytest.raises(PositionLostError):
+            cnc.move_to([0.1, 0.1, -0.1])
+        cnc.home()
+        assert cnc.is_homed is True
+        cnc.move_to([0.3, 0.25, -0.1], speed=0.1)
+        np.testing.assert_allclose(cnc.get_position(), [0.3, 0.25, -0.1])
+        path = np.array([[0.3, 0.3, -0.1], [0.35, 0.35, -0.12], [0.4, 0.3, -0.1]])
+        cnc.travel(path)
+        np.testing.assert_allclose(cnc.get_position(), path[-1])
+        np.testing.assert_allclose(sims[-1].get_position(), path[-1])
+        cnc.stop()
+        assert cnc.is_homed is False
+        with pytest.raises(PositionLostError):
+            cnc.move_to([0.3, 0.3, -0.1])
+
+
+def test_limits_refused_before_sending(node):
+    registry, sims = node
+    # the rig's workspace is larger than the node's range: the intersection applies
+    cnc = _cnc(registry, workspace=WorkspaceConfig(x_m=(0.0, 1.0)))
+    with cnc:
+        np.testing.assert_allclose(cnc.workspace.bounds, Workspace().bounds)
+        cnc.home()
+        travelled = sims[-1].distance_m
+        for target in ([0.8, 0.1, -0.1], [0.1, 0.1, 0.01], [np.nan, 0.1, -0.1]):
+            with pytest.raises(WorkspaceLimitError):
+                cnc.move_to(target)
+        with pytest.raises(WorkspaceLimitError):
+            cnc.travel([[0.1, 0.1, -0.1], [0.1, 0.1, -0.5]])
+        with pytest.raises(RcomInvalidParamsError, match="exceeds the node's maximum"):
+            cnc.move_to([0.1, 0.1, -0.1], speed=0.5)
+        assert sims[-1].distance_m == travelled
+
+
+def test_unknown_topic_or_registry():
+    with RegistryServer(port=0) as reg:
+        with pytest.raises(RcomConnectionError, match="no node registered under topic 'cnc'"):
+            _cnc(reg.address).connect()
+        address = reg.address
+    with pytest.raises(RcomConnectionError, match="registry at .* is not reachable"):
+        _cnc(address).connect()

@@ -1,0 +1,90 @@
+"""The paper's experiment in simulation: one dark-acclimated and one light-stressed leaf, 5
+locations each, the stress protocol. The stress ratio must separate the groups with no overlap.
+Plots of both traces and of a light-response curve with its fits go to tests/artifacts/."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from leafprobe.fluorescence import analyze_trace, fit_trace_dictionary, simulate_trace
+from leafprobe.fluorescence._plot import plot_light_curve, plot_traces, save_figure
+from leafprobe.sim.physiology import sample_leaf_physiology
+
+
+def test_stress_ratio_separates_dark_acclimated_from_light_stressed(paper_experiment, artifacts):
+    groups = {}
+    analyses = {}
+    for state, (_, traces) in paper_experiment.items():
+        res = [analyze_trace(tr) for tr in traces]
+        assert all(r.flags == [] for r in res), [r.flags for r in res]
+        analyses[state] = res
+        groups[state] = np.array([r.parameters["stress_ratio"] for r in res])
+    dark, light = groups["dark-acclimated"], groups["light-stressed"]
+    assert dark.size == light.size == 5
+    # no overlap: every stressed location above every dark-acclimated one
+    assert light.min() > dark.max()
+    pooled = np.sqrt((dark.var(ddof=1) + light.var(ddof=1)) / 2)
+    cohen_d = (light.mean() - dark.mean()) / pooled
+    assert cohen_d > 4
+    summary = {
+        "dark_acclimated": dark.round(4).tolist(),
+        "light_stressed": light.round(4).tolist(),
+        "cohen_d": round(float(cohen_d), 2),
+        "gap": round(float(light.min() - dark.max()), 4),
+        "fv_fm": {s: [round(r.parameters["fv_fm"], 4) for r in a] for s, a in analyses.items()},
+        "npq": {s: [round(r.parameters["npq"], 4) for r in a] for s, a in analyses.items()},
+    }
+    (artifacts / "stress_experiment.json").write_text(json.dumps(summary, indent=1))
+    print(f"stress ratio dark {dark.round(3)}, stressed {light.round(3)}, Cohen's d = {cohen_d:.1f}")
+    traces = [paper_experiment[s][1][0] for s in ("dark-acclimated", "light-stressed")]
+    res = [analyses[s][0] for s in ("dark-acclimated", "light-stressed")]
+    fig = plot_traces(traces, res, labels=["dark-acclimated", "light-stressed"],
+                      title=f"stress protocol: stress ratio {dark[0]:.3f} vs {light[0]:.3f}")
+    assert save_figure(fig, artifacts / "stress_traces.png").stat().st_size > 10_000
+    fig = plot_traces(traces, res, labels=["dark-acclimated", "light-stressed"], normalise=True,
+                      title="stress protocol, normalised by Fm")
+    save_figure(fig, artifacts / "stress_traces_normalised.png")
+
+
+def test_light_curve_plot_with_its_fit(light_curve, artifacts):
+    leaf = sample_leaf_physiology("dark-acclimated", np.random.default_rng(2))
+    res = analyze_trace(simulate_trace(leaf, light_curve, rng=np.random.default_rng(3)))
+    assert res.light_curve_fits["eilers-peeters"].r2 > 0.99
+    path = save_figure(plot_light_curve(res, title="light curve, dark-acclimated leaf"), artifacts / "light_curve.png")
+    assert path.stat().st_size > 10_000
+
+
+def test_dictionary_codes_separate_the_states(stress):
+    """Dictionary learning on sum-normalised traces: one code separates the two states on leaves
+    the dictionary has never seen."""
+    rng = np.random.default_rng(8)
+
+    def traces(n_leaves):
+        out, lab = [], []
+        for state in ("dark-acclimated", "light-stressed"):
+            for _ in range(n_leaves):
+                leaf = sample_leaf_physiology(state, rng)
+                out.append(simulate_trace(leaf, stress, gap_m=rng.uniform(0.001, 0.004),
+                                          location=tuple(rng.uniform(-1, 1, 2)), rng=rng))
+                lab.append(state == "light-stressed")
+        return out, np.array(lab)
+
+    train, y_train = traces(5)
+    test, y_test = traces(3)
+    d, codes = fit_trace_dictionary(train, stress, n_atoms=4, seed=0)
+    assert codes.shape == (10, 4)
+    # the most discriminative code on the training set...
+    sep = [abs(codes[y_train, j].mean() - codes[~y_train, j].mean()) / (codes[:, j].std() + 1e-12)
+           for j in range(4)]
+    j = int(np.argmax(sep))
+    thr = (codes[y_train, j].mean() + codes[~y_train, j].mean()) / 2
+    sign = np.sign(codes[y_train, j].mean() - codes[~y_train, j].mean())
+    # ...classifies unseen leaves perfectly
+    test_codes = d.transform(test, stress)
+    pred = sign * (test_codes[:, j] - thr) > 0
+    assert np.array_equal(pred, y_test)
+    # the fitted model is plain arrays
+    again = type(d).from_dict(json.loads(json.dumps(d.to_dict())))
+    assert np.allclose(again.transform(test, stress), test_codes)

@@ -1,0 +1,156 @@
+"""Properties of whole plans on simulated plants (hypothesis), bad input, the runner and the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from leafprobe.config import PlanParams
+from leafprobe.geometry import CameraIntrinsics, HeadKinematics, Workspace
+from leafprobe.planning import KeepOut, PlannerSettings, crosses_exact, plan_leaves
+from leafprobe.planning._keepout import inside
+from leafprobe.planning._occupancy import densify
+
+
+INTR = CameraIntrinsics(1640, 1232, 1300.0, 1300.0, 819.5, 615.5)
+TOL = 1e-6
+
+
+def check_plan(plan, *, C, N, ids, s: PlannerSettings, ws: Workspace, kin: HeadKinematics, occ):
+    """Assert every property of the issue on a plan (independently of the planner's own checks)."""
+    assert set(plan) == {"targets", "segments", "unreachable", "path_length_m", "estimated_seconds",
+                         "min_clearance_mm"}
+    by_id = {i: (c, n / np.linalg.norm(n)) for i, c, n in zip(ids, C, N)}
+    ko = s.keepout
+    for seg in plan["segments"]:
+        w = np.asarray(seg["waypoints"])
+        assert 10 <= len(w) <= 12
+        # every waypoint inside the workspace (as CNC positions)
+        assert np.all(ws.contains(kin.cnc_position(w)))
+        # no duplicate consecutive points
+        assert np.all(np.linalg.norm(np.diff(w, axis=0), axis=1) > 1e-6)
+        pts = densify(w, 0.002)
+        if seg["kind"] == "global":
+            # none inside the keep-out, neither waypoints nor the straight moves between them
+            assert not inside(w, ko).any()
+            assert not any(crosses_exact(p, q, ko) for p, q in zip(w[:-1], w[1:]))
+            assert occ.distance(pts).min() >= s.required_m - 0.002 - TOL
+        else:
+            c = by_id[seg["to_leaf"]][0]
+            final = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
+            if final:
+                # closer than the clearance only to the target itself, only at the final standoff
+                others = occ.excluding(c, s.target_exempt_radius_m)
+                assert others.distance(pts).min() >= s.head_radius_m - 0.002 - TOL
+                dist = np.linalg.norm(w - c, axis=1)
+                step = np.diff(dist) * (1 if seg["kind"] == "retreat" else -1)
+                assert np.all(step > 0)
+            else:
+                assert occ.distance(pts).min() >= s.required_m - 0.002 - TOL
+    for t in plan["targets"]:
+        c, n = by_id[t["leaf_id"]]
+        ph = t["photo"]
+        cam = kin.camera_pose(kin.cnc_position(ph["position"]), *kin.device_angles(ph["pan"], ph["tilt"]))
+        uv, depth = cam.project(c[None], INTR)
+        assert depth[0] > 0
+        off = np.hypot((uv[0, 0] - INTR.cx) / INTR.fx, (uv[0, 1] - INTR.cy) / INTR.fy)
+        assert math.degrees(math.atan(off)) <= 0.5
+        lens = s.photo_distance_m - (kin.optic_offset_m if s.photo_reference == "gimbal" else 0.0)
+        assert np.linalg.norm(cam.centre - c) == pytest.approx(lens, abs=1e-6)
+        se = t["sensor"]
+        aperture, axis = kin.sensor_ray(kin.cnc_position(se["position"]), *kin.device_angles(se["pan"], se["tilt"]))
+        assert math.degrees(math.acos(np.clip(axis @ -n, -1, 1))) <= 2.0
+        gap = (c - aperture) @ n / (axis @ n)
+        assert -TOL <= gap <= 0.005 + TOL
+        assert t["sensor_gap_mm"] == pytest.approx(gap * 1000, abs=1e-3)
+        assert np.all(ws.contains(kin.cnc_position([ph["position"], se["position"]])))
+    seen = [t["leaf_id"] for t in plan["targets"]] + [u["leaf_id"] for u in plan["unreachable"]]
+    assert sorted(seen) == sorted(ids)
+
+
+kinematics = st.sampled_from([
+    HeadKinematics(),
+    HeadKinematics(mount_offset_m=(0.0, 0.0, -0.01), pan_zero_rad=math.pi / 2, pan_sign=-1, tilt_zero_rad=-0.2),
+])
+
+
+@settings(max_examples=14, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 2), leaves=st.integers(3, 8),
+       tilt=st.floats(0, 25), spin=st.floats(0, 2 * math.pi), subset=st.randoms(use_true_random=False),
+       kin=kinematics, reference=st.sampled_from(["lens", "gimbal"]))
+def test_plans_on_random_plants_and_targets(make_twin, kind, seed, leaves, tilt, spin, subset, kin, reference):
+    plant, occ, _ = make_twin(kind, seed, leaves)
+    ls = [l for l in plant.leaves if subset.random() < 0.8] or plant.leaves[:1]
+    # random targets: the true leaves with their normals tipped by up to 25 degrees
+    C, N = [], []
+    for l in ls:
+        n = l.normal
+        e = np.cross(n, [1.0, 0, 0]) if abs(n[0]) < 0.9 else np.cross(n, [0, 1.0, 0])
+        e /= np.linalg.norm(e)
+        e = math.cos(spin) * e + math.sin(spin) * np.cross(n, e)
+        a = math.radians(tilt)
+        C.append(l.centroid_m)
+        N.append(math.cos(a) * n + math.sin(a) * e)
+    ids = [l.id for l in ls]
+    s = PlannerSettings.from_params(PlanParams(photo_reference=reference), center_xy=plant.center_m, speed_m_s=0.05)
+    ws = Workspace()
+    plan = plan_leaves(ids, C, N, settings=s, workspace=ws, kinematics=kin, occupancy=occ)
+    check_plan(plan, C=np.array(C), N=np.array(N), ids=ids, s=s, ws=ws, kin=kin, occ=occ)
+    assert plan["targets"], "at least one leaf of a small plant is reachable"
+
+
+def test_optimal_order_is_never_longer(pilea):
+    plant, occ, _ = pilea
+    s = PlannerSettings.from_params(PlanParams(), center_xy=plant.center_m, speed_m_s=0.05)
+    args = ([l.id for l in plant.leaves], [l.centroid_m for l in plant.leaves], [l.normal for l in plant.leaves])
+    out = {o: plan_leaves(*args, settings=s, workspace=Workspace(), kinematics=HeadKinematics(), occupancy=occ,
+                          order=o) for o in ("optimal", "baseline", "azimuth")}
+    assert out["optimal"]["path_length_m"] <= out["baseline"]["path_length_m"] + 1e-9
+    assert out["optimal"]["path_length_m"] <= out["azimuth"]["path_length_m"] + 1e-9
+    assert [t["leaf_id"] for t in out["baseline"]["targets"]] == sorted(t["leaf_id"] for t in out["baseline"]["targets"])
+    assert out["optimal"]["estimated_seconds"] > out["optimal"]["path_length_m"] / 0.05
+
+
+def test_bad_input_is_reported_and_the_rest_planned(pilea, caplog):
+    plant, occ, _ = pilea
+    good = plant.leaves[:3]
+    ids = [l.id for l in good] + [100, 101, 102, 103]
+    C = [l.centroid_m for l in good] + [[0.375, 0.35, -0.40], [0.9, 0.35, -0.2], [0.40, 0.36, -0.2],
+                                        [0.41, 0.30, -0.2]]
+    N = [l.normal for l in good] + [[0, 0, 1.0], [0, 0, 1.0], [np.nan, 0, 1.0], [0, 0, 0]]
+    s = PlannerSettings.from_params(PlanParams(), center_xy=plant.center_m, speed_m_s=0.05)
+    plan = plan_leaves(ids, C, N, settings=s, workspace=Workspace(), kinematics=HeadKinematics(), occupancy=occ)
+    reasons = {u["leaf_id"]: u["reason"] for u in plan["unreachable"]}
+    assert reasons[100] == "below_plant" and reasons[101] == "outside_workspace"
+    assert reasons[102] == "invalid_normal" and reasons[103] == "invalid_normal"
+    assert "below the plant base" in caplog.text and "NaN" in caplog.text
+    assert {t["leaf_id"] for t in plan["targets"]} | {u["leaf_id"] for u in plan["unreachable"]} == set(ids)
+    assert plan["targets"]
+    empty = plan_leaves([], np.zeros((0, 3)), np.zeros((0, 3)), settings=s, workspace=Workspace(),
+                        kinematics=HeadKinematics(), occupancy=occ)
+    assert empty["targets"] == [] and empty["segments"] == [] and empty["path_length_m"] == 0.0
+
+
+def test_a_blocked_normal_uses_the_cone():
+    # a plate right above the leaf blocks the straight photo pose
+    c = np.array([0.375, 0.30, -0.25])
+    leaf = c + np.random.default_rng(0).uniform(-0.02, 0.02, (200, 3)) * [1, 1, 0]
+    xs, ys = np.meshgrid(np.linspace(-0.03, 0.03, 13), np.linspace(-0.03, 0.03, 13))
+    plate = np.stack([xs.ravel() + c[0], ys.ravel() + c[1], np.full(xs.size, c[2] + 0.16)], 1)
+    from leafprobe.planning import Occupancy
+
+    occ = Occupancy(np.concatenate([leaf, plate]))
+    s = PlannerSettings(keepout=KeepOut((0.375, 0.35)))
+    plan = plan_leaves([0], [c], [[0, 0, 1.0]], settings=s, workspace=Workspace(), kinematics=HeadKinematics(),
+                       occupancy=occ)
+    assert [t["leaf_id"] for t in plan["targets"]] == [0]
+    photo = np.array(plan["targets"][0]["photo"]["position"])
+    angle = math.degrees(math.acos((photo - c)[2] / np.linalg.norm(photo - c)))
+    assert 5 < angle <= 30.0 + 1e-6
+    check_plan(plan, C=np.array([c]), N=np.array([[0, 0, 1.0]]), ids=[0], s=s, ws=Workspace(),
+               kin=HeadKinematics(), occ=occ)

@@ -1,0 +1,104 @@
+"""The stage runner and the CLI on a scan holding the upstream formats (leaves.json, PointCloud.ply, voxels.npz)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from leafprobe import io
+from leafprobe.cli import app
+from leafprobe.config import Config, PlanParams
+from leafprobe.errors import FilesetMissingError
+from leafprobe.planning import plan
+from leafprobe.planning._plan import PLAN_KEYS, read_occupancy
+from leafprobe.store import LEAVES, PLAN, POINTCLOUD, open_scan
+
+
+def _scan(tmp_path, make_twin, *, voxels=True, leaves=None, cloud=True):
+    plant, _, pts = make_twin("pilea", 0, 9)
+    scan = open_scan(tmp_path / "db" / "pilea-0", create=True)
+    entries = leaves if leaves is not None else [l.to_json() | {"points": 100, "flatness": 0.9, "flags": []}
+                                                 for l in plant.leaves]
+    with scan.write_fileset(LEAVES) as w:
+        w.write_raw("leaves", io.encode_json(entries), "json")
+    if cloud:
+        with scan.write_fileset(POINTCLOUD) as w:
+            w.write_raw("PointCloud", io.encode_point_cloud(pts), "ply")
+            if voxels:
+                vox = 0.002
+                origin = pts.min(axis=0)
+                idx = np.floor((pts - origin) / vox + 0.5).astype(int)
+                occ = np.zeros(idx.max(axis=0) + 1, dtype=bool)
+                occ[tuple(idx.T)] = True
+                import io as _io
+
+                buf = _io.BytesIO()
+                np.savez_compressed(buf, occupancy=occ, origin_m=origin, voxel_m=np.float64(vox))
+                w.write_raw("voxels", buf.getvalue(), "npz")
+    return scan, plant
+
+
+def test_runner_writes_plan_json_and_png(tmp_path, make_twin):
+    scan, plant = _scan(tmp_path, make_twin)
+    cfg = Config()
+    result = plan(scan, cfg.plan, cfg.rig, order="optimal", plot=True)
+    fs = scan.get_fileset(PLAN)
+    files = {f.filename: f for f in fs.get_files()}
+    assert set(files) == {"plan.json", "plan.png"}
+    on_disk = json.loads(files["plan.json"].read_text())
+    assert tuple(on_disk) == PLAN_KEYS or set(on_disk) == set(PLAN_KEYS)
+    assert on_disk == json.loads(json.dumps(result))
+    assert files["plan.png"].read_raw()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert fs.get_metadata("occupancy_source") == "voxels"
+    assert len(result["targets"]) + len(result["unreachable"]) == len(plant.leaves)
+    assert result["min_clearance_mm"] is not None and result["min_clearance_mm"] >= 0
+
+
+def test_occupancy_sources(tmp_path, make_twin):
+    scan, _ = _scan(tmp_path, make_twin, voxels=False)
+    occ, source, cloud = read_occupancy(scan)
+    assert source == "pointcloud" and len(occ) > 1000 and cloud.shape[1] == 3
+    scan2, _ = _scan(tmp_path / "b", make_twin, cloud=False)
+    assert read_occupancy(scan2)[1] == "none"
+
+
+def test_bad_input_still_writes_a_plan(tmp_path, make_twin, caplog):
+    plant, _, _ = make_twin("pilea", 0, 9)
+    top = max(plant.leaves, key=lambda l: l.centroid_m[2])  # the top leaf is free above
+    leaves = [top.to_json(),
+              {"id": 7, "centroid_m": [0.375, 0.35, -0.5], "normal": [0, 0, 1]},
+              {"id": 8, "centroid_m": [0.40, 0.36, -0.2], "normal": [None, 0, 1]},
+              {"id": 9, "normal": [0, 0, 1]}]
+    scan, _ = _scan(tmp_path, make_twin, leaves=leaves)
+    cfg = Config()
+    result = plan(scan, cfg.plan, cfg.rig)
+    reasons = {u["leaf_id"]: u["reason"] for u in result["unreachable"]}
+    assert reasons == {7: "below_plant", 8: "invalid_normal", 9: "invalid_input"}
+    assert [t["leaf_id"] for t in result["targets"]] == [top.id]
+    assert "centroid_m" in caplog.text
+    # no leaves at all: an empty plan, with a warning
+    scan2, _ = _scan(tmp_path / "e", make_twin, leaves=[])
+    empty = plan(scan2, cfg.plan, cfg.rig)
+    assert empty["targets"] == [] and empty["segments"] == []
+    assert "lists no leaves" in caplog.text
+    assert scan2.has_fileset(PLAN)
+
+
+def test_missing_leaves_names_the_command(tmp_path):
+    scan = open_scan(tmp_path / "db" / "s", create=True)
+    with pytest.raises(FilesetMissingError, match="leafprobe segment"):
+        plan(scan, PlanParams(), Config().rig)
+
+
+def test_cli(tmp_path, make_twin):
+    scan, plant = _scan(tmp_path, make_twin)
+    r = CliRunner().invoke(app, ["plan", str(scan.path), "--order", "baseline", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["targets"] == sorted(out["targets"])
+    assert scan.get_fileset(PLAN).has_file("plan")
+    bad = CliRunner().invoke(app, ["plan", str(tmp_path / "db" / "nope")])
+    assert bad.exit_code == 2 and "unknown scan id" in bad.output

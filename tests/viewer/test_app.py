@@ -1,0 +1,132 @@
+"""The viewer in a real browser: headless Chromium through selenium, the app served on 127.0.0.1."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
+from leafprobe.io import encode_jpeg, encode_json, encode_point_cloud
+from leafprobe.sim.physiology import sample_leaf_physiology
+from leafprobe.store import LEAVES, MEASUREMENTS, POINTCLOUD, Database, open_scan
+from leafprobe.viewer import create_app, load_scan_view
+
+
+def _make_scan(tmp_path):
+    """A scan with two leaves, their photos and traces; analysis by the real runner."""
+    scan = open_scan(tmp_path / "db" / "plant1", create=True)
+    rng = np.random.default_rng(0)
+    centres = {0: np.array([0.35, 0.35, -0.20]), 1: np.array([0.40, 0.36, -0.16])}
+    pts, inst = [rng.normal([0.375, 0.35, -0.25], [0.003, 0.003, 0.03], (400, 3))], [np.full(400, -1)]
+    for lid, c in centres.items():
+        pts.append(c + rng.normal(0, [0.01, 0.01, 0.001], (600, 3)))
+        inst.append(np.full(600, lid))
+    points, instance = np.concatenate(pts), np.concatenate(inst)
+    with scan.write_fileset(POINTCLOUD) as w:
+        w.write_raw("PointCloud", encode_point_cloud(points), "ply")
+    with scan.write_fileset(LEAVES) as w:
+        w.write_raw("leaves", encode_json([{"id": lid, "centroid_m": c.tolist(), "normal": [0, 0, 1],
+                                            "area_m2": 0.0012} for lid, c in centres.items()]), "json")
+        w.write_raw("segmented", encode_point_cloud(points, properties={
+            "label": (instance >= 0).astype(np.uint8), "instance": instance.astype(np.int32)}), "ply")
+    protocol = load_protocol("stress")
+    for lid, state in ((0, "dark-acclimated"), (1, "light-stressed")):
+        physiology = sample_leaf_physiology(state, np.random.default_rng(lid))
+        photo = np.zeros((48, 64, 3), np.uint8)
+        photo[..., 1] = 150
+        scan.append_file(MEASUREMENTS, f"leaf{lid}_photo", encode_jpeg(photo), "jpg", {"leaf_id": lid})
+        for k in range(3):
+            trace = simulate_trace(physiology, protocol, rng=np.random.default_rng(10 * lid + k))
+            scan.append_file(MEASUREMENTS, f"leaf{lid}_loc{k}", trace.to_json().encode(), "json",
+                             {"leaf_id": lid, "location": k, "protocol": "stress"})
+    analyze(scan)
+    return scan
+
+
+def test_scan_view_reads_every_stage(tmp_path):
+    view = load_scan_view(_make_scan(tmp_path))
+    assert view.missing == []
+    assert sorted(view.leaves) == [0, 1]
+    assert len(view.points) == 1600 and set(np.unique(view.instance)) == {-1, 0, 1}
+    for leaf in view.leaves.values():
+        assert leaf.photo_jpeg is not None and len(leaf.traces) == 3
+        assert "stress_ratio" in leaf.values
+        assert leaf.traces[0]["time_s"][-1] > 100  # the stress protocol lasts ~147 s
+    # the stressed leaf stands out
+    assert view.leaves[1].values["stress_ratio"] != pytest.approx(view.leaves[0].values["stress_ratio"], rel=0.05)
+
+
+def test_scan_view_of_an_unprocessed_scan_names_what_is_missing(tmp_path):
+    scan = open_scan(tmp_path / "db" / "empty", create=True)
+    view = load_scan_view(scan)
+    assert view.points is None and view.leaves == {}
+    assert any("leafprobe reconstruct" in m for m in view.missing)
+    assert any("leafprobe analyze" in m for m in view.missing)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def browser():
+    chromium = shutil.which("chromium")
+    driver_path = shutil.which("chromedriver")
+    if not chromium or not driver_path:
+        pytest.skip("chromium/chromedriver not installed (scripts/test installs them)")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = chromium
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                "--disable-dev-shm-usage", "--window-size=1400,1000"):
+        options.add_argument(arg)
+    driver = webdriver.Chrome(service=Service(driver_path), options=options)
+    yield driver
+    driver.quit()
+
+
+def test_viewer_in_a_browser(tmp_path, browser):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import WebDriverWait
+    from werkzeug.serving import make_server
+
+    scan = _make_scan(tmp_path)
+    app = create_app(Database(scan.db.path))
+    port = _free_port()
+    server = make_server("127.0.0.1", port, app.server, threaded=True)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        browser.get(f"http://127.0.0.1:{port}/?scan=plant1&leaf=1")
+        wait = WebDriverWait(browser, 30)
+        wait.until(EC.text_to_be_present_in_element((By.ID, "leaf-title"), "leaf 1"))
+        photo = wait.until(lambda d: d.find_element(By.ID, "leaf-photo").get_attribute("src") or None)
+        assert photo.startswith("data:image/jpeg;base64,")
+        # three traces drawn against time in seconds
+        wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "#trace-graph .scatterlayer .trace")) == 3)
+        assert "time (s)" in browser.find_element(By.ID, "trace-graph").text
+        info = browser.find_element(By.ID, "leaf-info").text
+        assert "stress ratio" in info
+        # the cloud is drawn (WebGL scene) with its title
+        wait.until(lambda d: "coloured by stress ratio" in d.find_element(By.ID, "cloud-graph").text)
+        # picking another leaf in the list updates the panels
+        browser.find_element(By.XPATH, "//div[@id='leaf-select']//label[normalize-space()='0']").click()
+        wait.until(EC.text_to_be_present_in_element((By.ID, "leaf-title"), "leaf 0"))
+        browser.save_screenshot(str(tmp_path / "viewer.png"))
+        artifacts = Path(__file__).resolve().parents[1] / "artifacts"
+        artifacts.mkdir(exist_ok=True)
+        shutil.copy(tmp_path / "viewer.png", artifacts / "viewer.png")
+    finally:
+        server.shutdown()
+        thread.join(timeout=10)
