@@ -163,7 +163,7 @@ class AmbitDeviceConfig(_Model):
     """
 
     actinic_byte: tuple[int, ...] = (4, 255)
-    actinic_umol: tuple[float, ...] = (80.0, 5100.0)
+    actinic_umol: tuple[float, ...] = (10.0, 5100.0)
     tick_factor: float = Field(0.854, gt=0, description="sample period = tick_factor / f, s")
     json_mode: bool = Field(False, description="use the openJII JSON envelope instead of the text console")
 
@@ -347,6 +347,10 @@ class PlanParams(_Model):
     target_exempt_radius_m: float = Field(
         0.06, ge=0, description="on the last leg, occupancy within this distance of the target centroid is ignored")
     check_step_m: float = Field(0.005, gt=0, description="sampling step of the clearance checks")
+    final_head_model: Literal["capsule", "sphere"] = Field(
+        "capsule", description="head model on the last leg to a leaf (elsewhere: the sphere)")
+    capsule_radius_m: float = Field(0.02, gt=0, description="radius of the head capsule")
+    capsule_half_length_m: float = Field(0.035, ge=0, description="half length of the capsule axis (along the boresight)")
     home_m: tuple[float, float, float] | None = Field((0.0, 0.0, 0.0), description="CNC start (and return) position; None: start at the first leaf")
     return_home: bool = True
     exact_order_max: int = Field(11, ge=1, le=13, description="largest leaf count ordered exactly")

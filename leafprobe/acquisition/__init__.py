@@ -7,6 +7,17 @@ executes a measurement plan.
 
 from __future__ import annotations
 
+from leafprobe.acquisition._probe import ProbeResult, location_offsets, probe, run_probe
 from leafprobe.acquisition._scan import ScanResult, acquire_scan, carving_workspace, run_scan, scan_views
 
-__all__ = ["run_scan", "acquire_scan", "scan_views", "carving_workspace", "ScanResult"]
+__all__ = [
+    "run_scan",
+    "acquire_scan",
+    "scan_views",
+    "carving_workspace",
+    "ScanResult",
+    "probe",
+    "run_probe",
+    "location_offsets",
+    "ProbeResult",
+]

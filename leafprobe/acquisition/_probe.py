@@ -1,15 +1,23 @@
 """The probe stage: execute a plan on the rig, leaf by leaf, journaled and resumable.
 
-For each planned leaf, in the plan's order:
+For each planned leaf, in the plan's order, the planner's legs (``leafprobe.planning``) are
+travelled one ``travel()`` each, with an action at the end of some:
 
-1. travel the incoming ``global`` segment to the photo pose (one ``travel()`` per segment; if the
-   robot is not where that segment starts, e.g. after a resume, a route is asked of the planner);
-2. aim the camera (photo pan/tilt), settle, take the leaf photo and store it;
-3. flip the head to the sensor angles (tilt + 180°), travel the ``approach`` segment to the
-   sensor pose;
-4. run the fluorescence protocol at ``locations`` points on the leaf (the centre and points on a
-   small circle in the leaf plane), storing each raw trace before the robot moves on;
-5. travel the ``retreat`` segment back to the photo pose and unflip.
+==============================  ===========================================================
+leg (``kind`` -> ``to_pose``)   then
+==============================  ===========================================================
+``global`` -> ``entry``         (a move around the plant to the leaf's entry point)
+``approach`` -> ``photo``       aim the camera (photo pan/tilt), settle, take the leaf photo
+``approach`` -> ``sensor``      (flipped to the sensor angles, tilt + 180°, before the leg) run
+                                the protocol at ``locations`` points on the leaf: the centre
+                                and points on a small circle in the leaf plane
+``retreat`` -> ``photo``        unflip to the photo angles
+``retreat`` -> ``entry``        (back out of the plant)
+``global`` -> ``home``          (after the last leaf)
+==============================  ===========================================================
+
+If the robot is not where a ``global`` leg starts (after a resume, or when a done leaf is
+skipped) the planner routes it from where it is to that leg's end.
 
 Every photo and trace is written atomically into fileset ``measurements`` before the journal
 records it (:mod:`leafprobe.acquisition._journal`); an interrupted or failed run keeps every
@@ -45,11 +53,11 @@ from leafprobe.clock import Clock, RealClock
 from leafprobe.errors import InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
 from leafprobe.io import read_json
-from leafprobe.store import MEASUREMENTS, PLAN, Scan
+from leafprobe.store import MEASUREMENTS, PLAN, Scan, open_scan
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["probe", "location_offsets", "ProbeResult"]
+__all__ = ["probe", "run_probe", "location_offsets", "ProbeResult"]
 
 #: Distance (metres) under which the robot counts as being at a segment's start.
 AT_START_TOL_M = 1e-3
@@ -112,14 +120,21 @@ def location_offsets(direction: ArrayLike, count: int, radius_m: float) -> NDArr
     return out
 
 
-def _segments_by_leaf(plan: dict) -> dict[tuple[str, int], dict]:
-    out: dict[tuple[str, int], dict] = {}
+def _visits(plan: dict) -> tuple[dict[int, list[dict]], list[dict]]:
+    """Split the plan's segments into per-leaf visits and the final moves (e.g. back home).
+
+    A leaf's visit is its incoming ``global`` move followed by its ``approach`` and ``retreat``
+    legs, in plan order; segments after the last visit (``to_pose == "home"``) are returned apart.
+    """
+    visits: dict[int, list[dict]] = {}
+    tail: list[dict] = []
     for seg in plan.get("segments", []):
-        kind = seg.get("kind")
-        leaf = seg.get("to_leaf") if kind in ("global", "approach") else seg.get("from_leaf")
-        if leaf is not None:
-            out[(kind, int(leaf))] = seg
-    return out
+        leaf = seg.get("to_leaf") if seg.get("kind") == "global" else seg.get("from_leaf")
+        if leaf is None:
+            tail.append(seg)
+        else:
+            visits.setdefault(int(leaf), []).append(seg)
+    return visits, tail
 
 
 def probe(
@@ -158,8 +173,8 @@ def probe(
         Pause before the photo and before each trace, seconds.
     route : callable, optional
         ``route(start_m, goal_m) -> (N, 3)`` waypoints of gimbal-centre positions, used when the
-        robot is not at the start of the planned incoming segment (after a resume or a skipped
-        leaf). Without it, such a leaf raises ``InputDataError``.
+        robot is not at the start of a planned ``global`` leg (after a resume or a skipped leaf).
+        Without it, such a leg raises ``InputDataError``.
     leaves : sequence of int, optional
         Only visit these leaf ids (default: every planned leaf).
     clock : Clock, optional
@@ -189,7 +204,7 @@ def probe(
             raise InputDataError(f"leaves {sorted(unknown)} are not in the plan of scan '{scan.id}'; "
                                  "`leafprobe plan` lists the planned leaves")
         targets = [t for t in targets if int(t["leaf_id"]) in wanted]
-    segments = _segments_by_leaf(plan)
+    visits, tail = _visits(plan)
     session = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
     journal = Journal.open(scan, session)
     done_before = journal.done_leaves()
@@ -211,56 +226,34 @@ def probe(
                 continue
             attempt = journal.attempts(leaf_id) + 1
             journal.record("start", leaf_id=leaf_id, attempt=attempt)
-            photo_g = np.asarray(target["photo"]["position"], dtype=float)
-            incoming = segments.get(("global", leaf_id))
-            here = kinematics.gimbal_centre(rig.cnc.get_position())
-            if incoming is not None and np.linalg.norm(np.asarray(incoming["waypoints"][0]) - here) <= AT_START_TOL_M:
-                path = np.asarray(incoming["waypoints"], dtype=float)
-            elif route is not None:
-                path = np.asarray(route(here, photo_g), dtype=float)
-            else:
-                raise InputDataError(
-                    f"the robot is not at the start of the planned path to leaf {leaf_id} and no "
-                    "route planner was given; re-run `leafprobe plan` or resume through `leafprobe probe`"
-                )
-            _travel(rig, kinematics, path, speed_m_s)
-            # photo
-            _aim(rig, kinematics, target["photo"])
-            clock.sleep(settle_s)
-            jpeg = rig.camera.grab_jpeg()
-            scan.append_file(MEASUREMENTS, f"leaf{leaf_id}_photo", jpeg, "jpg", {
-                "leaf_id": leaf_id, "cnc_m": rig.cnc.get_position().tolist(),
-                "pan_rad": target["photo"]["pan"], "tilt_rad": target["photo"]["tilt"],
-                "session": session, "attempt": attempt,
-            })
-            photos += 1
-            journal.record("photo", leaf_id=leaf_id, attempt=attempt, file=f"leaf{leaf_id}_photo")
-            # flip and approach
-            _aim(rig, kinematics, target["sensor"])
-            approach = segments.get(("approach", leaf_id))
-            sensor_g = np.asarray(target["sensor"]["position"], dtype=float)
-            _travel(rig, kinematics, np.asarray(approach["waypoints"]) if approach else sensor_g[None], speed_m_s)
-            direction = boresight(target["sensor"]["pan"], target["sensor"]["tilt"]) * -1.0
-            for k, offset in enumerate(location_offsets(direction, locations, location_radius_m)):
-                rig.cnc.move_to(kinematics.cnc_position(sensor_g + offset), speed=speed_m_s)
-                clock.sleep(settle_s)
-                trace = rig.ambit.run(protocol)
-                file_id = f"leaf{leaf_id}_loc{k}"
-                scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", {
-                    "leaf_id": leaf_id, "location": k, "offset_m": offset.tolist(),
-                    "protocol": getattr(protocol, "name", str(protocol)),
-                    "gap_mm": target.get("sensor_gap_mm"), "session": session, "attempt": attempt,
-                })
-                traces += 1
-                journal.record("trace", leaf_id=leaf_id, attempt=attempt, location=k, file=file_id)
-            rig.cnc.move_to(kinematics.cnc_position(sensor_g), speed=speed_m_s)
-            retreat = segments.get(("retreat", leaf_id))
-            _travel(rig, kinematics, np.asarray(retreat["waypoints"]) if retreat else photo_g[None], speed_m_s)
-            _aim(rig, kinematics, target["photo"])
+            for seg in visits.get(leaf_id, []):
+                kind, to_pose = seg.get("kind"), seg.get("to_pose")
+                if kind == "approach" and to_pose == "sensor":
+                    _aim(rig, kinematics, target["sensor"])  # flip: the sensor faces the leaf
+                _follow(rig, kinematics, seg, route, speed_m_s, leaf_id)
+                if kind == "approach" and to_pose == "photo":
+                    _aim(rig, kinematics, target["photo"])
+                    clock.sleep(settle_s)
+                    jpeg = rig.camera.grab_jpeg()
+                    scan.append_file(MEASUREMENTS, f"leaf{leaf_id}_photo", jpeg, "jpg", {
+                        "leaf_id": leaf_id, "cnc_m": rig.cnc.get_position().tolist(),
+                        "pan_rad": target["photo"]["pan"], "tilt_rad": target["photo"]["tilt"],
+                        "session": session, "attempt": attempt,
+                    })
+                    photos += 1
+                    journal.record("photo", leaf_id=leaf_id, attempt=attempt, file=f"leaf{leaf_id}_photo")
+                elif kind == "approach" and to_pose == "sensor":
+                    traces += _measure(scan, rig, kinematics, target, protocol, journal,
+                                       locations=locations, radius_m=location_radius_m, settle_s=settle_s,
+                                       speed_m_s=speed_m_s, clock=clock, attempt=attempt)
+                elif kind == "retreat" and to_pose == "photo":
+                    _aim(rig, kinematics, target["photo"])  # unflip
             journal.record("done", leaf_id=leaf_id, attempt=attempt)
             measured.append(leaf_id)
             if progress:
                 progress(n, total)
+        for seg in tail:
+            _follow(rig, kinematics, seg, route, speed_m_s, None)
     except BaseException as err:
         journal.record("interrupted", error=f"{type(err).__name__}: {err}")
         raise
@@ -276,6 +269,49 @@ def probe(
     )
 
 
+def _follow(rig: Any, kinematics: HeadKinematics, seg: dict, route: Route | None, speed: float | None,
+            leaf_id: int | None) -> None:
+    """Travel one planned segment; if the robot is not at its start, route to its end instead."""
+    waypoints = np.asarray(seg["waypoints"], dtype=float)
+    here = kinematics.gimbal_centre(rig.cnc.get_position())
+    if np.linalg.norm(waypoints[0] - here) <= AT_START_TOL_M:
+        _travel(rig, kinematics, waypoints, speed)
+        return
+    if seg.get("kind") != "global":
+        raise InputDataError(
+            f"the robot is {np.linalg.norm(waypoints[0] - here) * 1000:.0f} mm away from the start of the "
+            f"planned {seg.get('kind')} leg of leaf {leaf_id}; the plan does not match this run, re-run `leafprobe plan`"
+        )
+    if route is None:
+        raise InputDataError(
+            f"the robot is not at the start of the planned path to leaf {leaf_id} and no route planner was "
+            "given; run it through `leafprobe probe`, which routes from wherever the robot is"
+        )
+    _travel(rig, kinematics, np.asarray(route(here, waypoints[-1]), dtype=float), speed)
+
+
+def _measure(scan: Scan, rig: Any, kinematics: HeadKinematics, target: dict, protocol: Any, journal: Journal,
+             *, locations: int, radius_m: float, settle_s: float, speed_m_s: float | None, clock: Clock,
+             attempt: int) -> int:
+    """Run the protocol at every location of a leaf, storing each trace before moving on."""
+    leaf_id = int(target["leaf_id"])
+    sensor_g = np.asarray(target["sensor"]["position"], dtype=float)
+    direction = -boresight(target["sensor"]["pan"], target["sensor"]["tilt"])
+    name = getattr(protocol, "name", str(protocol))
+    for k, offset in enumerate(location_offsets(direction, locations, radius_m)):
+        rig.cnc.move_to(kinematics.cnc_position(sensor_g + offset), speed=speed_m_s)
+        clock.sleep(settle_s)
+        trace = rig.ambit.run(protocol)
+        file_id = f"leaf{leaf_id}_loc{k}"
+        scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", {
+            "leaf_id": leaf_id, "location": k, "offset_m": offset.tolist(), "protocol": name,
+            "gap_mm": target.get("sensor_gap_mm"), "session": journal.session, "attempt": attempt,
+        })
+        journal.record("trace", leaf_id=leaf_id, attempt=attempt, location=k, file=file_id)
+    rig.cnc.move_to(kinematics.cnc_position(sensor_g), speed=speed_m_s)
+    return locations
+
+
 def _travel(rig: Any, kinematics: HeadKinematics, gimbal_path: NDArray[np.float64], speed: float | None) -> None:
     cnc_path = np.array([kinematics.cnc_position(p) for p in np.atleast_2d(gimbal_path)])
     rig.cnc.travel(cnc_path, speed=speed)
@@ -284,3 +320,72 @@ def _travel(rig: Any, kinematics: HeadKinematics, gimbal_path: NDArray[np.float6
 def _aim(rig: Any, kinematics: HeadKinematics, pose: dict) -> None:
     pan_d, tilt_d = kinematics.device_angles(float(pose["pan"]), float(pose["tilt"]))
     rig.gimbal.move_to(pan_d, tilt_d)
+
+
+def run_probe(scan_path: Any, config: Any, *, leaves: Sequence[int] | None = None, fresh: bool = False,
+              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Probe a planned scan on the configured rig (what ``leafprobe probe`` does).
+
+    On a simulated rig the digital twin of the scan's plant is rebuilt from the scan metadata
+    (plant kind, seed, leaf count), so the simulated sensor measures the same plant that was
+    scanned. Resuming is automatic: leaves the journal marks done are skipped.
+
+    Parameters
+    ----------
+    scan_path : str or Path
+        ``DB/SCAN_ID``, with fileset ``plan``.
+    config : Config
+        Rig, probe parameters (``[probe]``) and planner parameters (``[plan]``, for routing).
+    leaves : sequence of int, optional
+        Only these leaves.
+    fresh : bool
+        Delete earlier measurements and the journal first (start over).
+    progress : callable, optional
+        ``progress(done, total)`` per leaf.
+
+    Returns
+    -------
+    dict
+        :meth:`ProbeResult.to_dict` plus ``scan``.
+    """
+    from leafprobe.devices.factory import open_rig
+    from leafprobe.fluorescence import load_protocol
+    from leafprobe.planning import KeepOut, route as plan_route
+    from leafprobe.planning._plan import _center, read_occupancy
+    from leafprobe.store import MEASUREMENTS as _M
+
+    scan = open_scan(scan_path)
+    scan.get_fileset(PLAN)  # fail early, naming `leafprobe plan`
+    protocol = load_protocol(config.probe.protocol)
+    if fresh and scan.has_fileset(_M):
+        scan.delete_fileset(_M)
+    twin = None
+    rig_cfg = config.rig
+    if any(getattr(rig_cfg, d).backend == "sim" for d in ("camera", "ambit")):
+        from leafprobe.sim.twin import DigitalTwin
+
+        plant = (scan.get_metadata("leafprobe") or {}).get("plant")
+        if not plant:
+            raise InputDataError(
+                f"scan '{scan.id}' was not taken on the simulated rig (no plant in its metadata); "
+                "configure a real rig (--config) to probe it"
+            )
+        twin = DigitalTwin.from_config(config, plant=plant["kind"], seed=int(plant["seed"]),
+                                       leaves=plant.get("leaves"))
+    params = config.plan
+    occupancy, _, _ = read_occupancy(scan, cell_m=params.occupancy_cell_m)
+    keepout = KeepOut(_center(scan, params), params.keepout_radius_m, tuple(params.keepout_z_m))
+    workspace = rig_cfg.workspace.to_workspace()
+
+    def route(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+        return plan_route(a, b, keepout=keepout, workspace=workspace, avoid_radius_m=params.avoid_radius_m,
+                          raise_m=params.mid_raise_m, n_waypoints=params.waypoints_per_segment,
+                          occupancy=occupancy, required_m=params.head_radius_m + params.clearance_m,
+                          step_m=params.check_step_m).waypoints
+
+    with open_rig(rig_cfg, twin=twin) as rig:
+        result = probe(scan, rig, kinematics=rig_cfg.kinematics.to_kinematics(), protocol=protocol,
+                       locations=config.probe.locations, location_radius_m=config.probe.location_radius_m,
+                       settle_s=config.probe.settle_s, speed_m_s=rig_cfg.speed_m_s, route=route,
+                       leaves=leaves, clock=rig.clock, progress=progress)
+    return {"scan": str(scan.path), **result.to_dict()}

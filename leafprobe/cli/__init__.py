@@ -26,7 +26,7 @@ from __future__ import annotations
 from leafprobe.cli._app import app
 
 # Command modules register themselves on `app` when imported (order = order in --help).
-from leafprobe.cli import _store, _scan, _config, _node, _fluorescence, _segment, _plan, _calibrate, _reconstruct  # noqa: E402,F401
+from leafprobe.cli import _store, _scan, _config, _node, _fluorescence, _segment, _plan, _calibrate, _reconstruct, _probe, _view  # noqa: E402,F401
 
 __all__ = ["app", "run"]
 

@@ -1,0 +1,91 @@
+"""Simulated fluorescence sensor: measures the leaf of the digital twin that the sensor faces.
+
+On ``run(protocol)`` the sensor's ray (``HeadKinematics.sensor_ray`` at the twin's current CNC
+position and gimbal angles) is cast into the plant; the leaf it hits, the aperture-to-leaf gap,
+the angle to the leaf's normal and the point's leaf-local coordinates go to
+:func:`leafprobe.fluorescence.simulate_trace` with that leaf's ground-truth physiology. A sensor
+facing no leaf (the stem, the pot, or nothing within 1 m) records the measuring light's
+background only: a trace the analysis flags as low signal. The protocol's duration passes on the
+twin's clock.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from leafprobe.devices._base import DeviceBase, require_connected
+from leafprobe.errors import ProtocolError
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["SimFluorometer"]
+
+#: Gap (metres) assumed when the sensor faces no leaf: far enough for the gain to vanish.
+_NO_LEAF_GAP_M = 0.05
+
+
+class SimFluorometer(DeviceBase):
+    """:class:`~leafprobe.devices.ambit.base.Fluorometer` over a :class:`~leafprobe.sim.twin.DigitalTwin`.
+
+    Parameters
+    ----------
+    twin : DigitalTwin
+        The plant (with per-leaf physiology) and the robot state.
+    seed : int
+        Seed of the sensor noise (each run draws from one seeded stream).
+    max_points : int
+        Device limit on samples per protocol (the Ambit's 1999 per run times 8 runs).
+    name : str
+    """
+
+    def __init__(self, twin, *, seed: int = 0, max_points: int = 16000, name: str = "sim-ambit") -> None:
+        super().__init__(name)
+        self.twin = twin
+        self.max_points = max_points
+        self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), 11]))
+        #: What the sensor faced on the last run (``SensorHit`` or None).
+        self.last_hit = None
+
+    @classmethod
+    def from_config(cls, backend_config, rig_config, *, twin) -> "SimFluorometer":
+        """Build from the rig configuration (``[rig.ambit] backend = "sim"``)."""
+        return cls(twin)
+
+    def _connect(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+    @require_connected
+    def identify(self) -> str:
+        return "leafprobe simulated Ambit (Kitajima-Butler leaf model)"
+
+    @require_connected
+    def run(self, protocol):
+        """Measure now with ``protocol``; returns a :class:`~leafprobe.fluorescence.Trace`."""
+        from leafprobe.fluorescence import simulate_trace
+        from leafprobe.sim.physiology import sample_leaf_physiology
+
+        points = sum(protocol.points())
+        if points > self.max_points:
+            raise ProtocolError(
+                f"protocol '{protocol.name}' has {points} samples; the sensor takes at most {self.max_points}: "
+                "shorten it or lower its sampling rates"
+            )
+        hit = self.twin.sensor_target()
+        self.last_hit = hit
+        leaves = {leaf.id: leaf for leaf in self.twin.plant.leaves}
+        if hit is not None and hit.leaf_id in leaves:
+            physiology = leaves[hit.leaf_id].physiology
+            gap, angle, location = hit.gap_m, hit.angle_rad, hit.location
+        else:  # background only: any physiology, gain ~ 0 at this distance
+            physiology = sample_leaf_physiology("dark-acclimated", np.random.default_rng(0))
+            gap, angle, location = _NO_LEAF_GAP_M, 0.0, None
+        trace = simulate_trace(physiology, protocol, gap_m=gap, angle_rad=angle, location=location, rng=self._rng)
+        self.twin.clock.sleep(protocol.duration_s)
+        leaf_id = hit.leaf_id if hit is not None else None
+        return trace.with_metadata(device=self.identify(), sim_leaf_id=leaf_id,
+                                   sim_gap_mm=round(gap * 1000.0, 3))
