@@ -29,12 +29,13 @@ def _twin(kind: str, seed: int, leaves: int):
     return plant, Occupancy.from_points(pts, cell_m=0.004)
 
 
-def _ours_as_checked(plan: dict, centroids: dict) -> list[dict]:
+def _ours_as_checked(plan: dict, centroids: dict, normals: dict) -> list[dict]:
     out = []
     for seg in plan["segments"]:
         final = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
         out.append({"kind": "final" if final else seg["kind"], "leaf_id": seg["to_leaf"] or seg["from_leaf"],
-                    "centroid": centroids.get(seg["to_leaf"]), "waypoints": seg["waypoints"]})
+                    "centroid": centroids.get(seg["to_leaf"]), "axis": normals.get(seg["to_leaf"]),
+                    "waypoints": seg["waypoints"]})
     return out
 
 
@@ -47,7 +48,12 @@ def run(args: list[str]) -> dict:
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     ap.add_argument("--leaves", type=int, default=20)
     ap.add_argument("--kinds", nargs="+", default=["pilea", "chenopodium"])
+    ap.add_argument("--source", choices=["gt", "recon"], default="gt",
+                    help="gt: ground-truth leaves and mesh; recon: simulated scan -> reconstruct -> segment "
+                         "(leaves and voxels from the real pipeline; collisions checked on the true mesh)")
     opts = ap.parse_args(args)
+    if opts.source == "recon":
+        return _run_recon(opts)
     params = PlanParams()
     rows = []
     for k, seed in enumerate(opts.seeds):
@@ -64,11 +70,12 @@ def run(args: list[str]) -> dict:
         base = plan_leaves(ids, C, N, order="baseline", **kw)
         azi = plan_leaves(ids, C, N, order="azimuth", **kw)
         cents = {i: c for i, c in zip(ids, C)}
-        ours = count_collisions(_ours_as_checked(best, cents), occ, head_radius_m=s.head_radius_m,
-                                exempt_radius_m=s.target_exempt_radius_m)
+        norms = {i: n / np.linalg.norm(n) for i, n in zip(ids, N)}
+        head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
+                    capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)
+        ours = count_collisions(_ours_as_checked(best, cents, norms), occ, **head)
         paper_segs = plan_paper(ids, C, N, center_xy=plant.center_m)
-        paper = count_collisions(paper_segs, occ, head_radius_m=s.head_radius_m,
-                                 exempt_radius_m=s.target_exempt_radius_m)
+        paper = count_collisions(paper_segs, occ, **head)
         paper_leaves = len({sg["leaf_id"] for sg in paper_segs if sg["leaf_id"] is not None})
         rows.append({
             "kind": kind, "seed": seed, "leaves": len(ids), "reachable": len(best["targets"]),
@@ -104,6 +111,59 @@ def run(args: list[str]) -> dict:
         "paper_colliding_segment_fraction": round(L("paper_colliding_segments") / L("paper_segments"), 3),
     }
     return {"summary": summary, "plants": rows}
+
+
+def _run_recon(opts) -> dict:
+    """Plans from the real upstream outputs, judged against the digital twin's true geometry."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from leafprobe.config import Config
+    from leafprobe.perception._reconstruct import reconstruct
+    from leafprobe.perception._segment import segment
+    from leafprobe.planning import count_collisions, plan, plan_paper
+    from leafprobe.planning._plan import read_leaves
+    from leafprobe.store import open_scan
+    from leafprobe.testing import make_test_scan
+
+    cfg = Config()
+    rows = []
+    root = Path(tempfile.mkdtemp(prefix="bench_plan_"))
+    try:
+        for k, seed in enumerate(opts.seeds):
+            kind = opts.kinds[k % len(opts.kinds)]
+            path = make_test_scan(root / f"{kind}{seed}", kind, seed, leaves=opts.leaves, scale=0.5)
+            scan = open_scan(path)
+            reconstruct(scan, cfg.reconstruct, cfg.rig)
+            segment(scan, cfg.segment)
+            t0, c0 = time.perf_counter(), time.process_time()
+            result = plan(scan, cfg.plan, cfg.rig)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            ids, C, N, _ = read_leaves(scan)
+            _, truth = _twin(kind, seed, opts.leaves)
+            s = cfg.plan
+            head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
+                        capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)
+            cents = {i: c for i, c in zip(ids, C)}
+            norms = {i: n / np.linalg.norm(n) for i, n in zip(ids, N) if np.all(np.isfinite(n))}
+            ours = count_collisions(_ours_as_checked(result, cents, norms), truth, **head)
+            paper = count_collisions(plan_paper(ids, C, N, center_xy=cfg.scan.center_m), truth, **head)
+            rows.append({"kind": kind, "seed": seed, "segmented_leaves": len(ids), "reachable": len(result["targets"]),
+                         "plan_s": round(wall, 3), "plan_cpu_s": round(cpu, 3),
+                         "length_m": result["path_length_m"], "min_clearance_mm_recon": result["min_clearance_mm"],
+                         "ours_colliding_segments_truth": ours["colliding_segments"],
+                         "ours_min_distance_mm_truth": ours["min_distance_mm"],
+                         "paper_colliding_segments_truth": paper["colliding_segments"],
+                         "paper_colliding_leaves_truth": len(paper["colliding_leaves"])})
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    return {"summary": {"plants": len(rows),
+                        "ours_colliding_segments_truth": sum(r["ours_colliding_segments_truth"] for r in rows),
+                        "paper_colliding_segments_truth": sum(r["paper_colliding_segments_truth"] for r in rows),
+                        "reachable_fraction": round(sum(r["reachable"] for r in rows) /
+                                                    max(1, sum(r["segmented_leaves"] for r in rows)), 3)},
+            "plants": rows}
 
 
 if __name__ == "__main__":

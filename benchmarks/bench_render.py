@@ -56,12 +56,14 @@ def run(args: list[str]) -> dict:
         return renderer.render(poses[i], twin.intrinsics, noise_sigma=a.noise, rng=np.random.default_rng(i))
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if a.workers > 1:
         with ThreadPoolExecutor(a.workers) as pool:
             results = list(pool.map(one, range(len(poses))))
     else:
         results = [one(i) for i in range(len(poses))]
     total = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     rays = sum(r.rays for r in results)
     leaf_px = float(np.mean([(r.leaf_id >= 0).mean() for r in results]))
     return {
@@ -74,6 +76,7 @@ def run(args: list[str]) -> dict:
         "workers": a.workers,
         "seconds": round(total, 3),
         "seconds_per_view": round(total / len(poses), 4),
+        "cpu_seconds": round(cpu, 3),
         "rays": int(rays),
         "rays_per_view": int(rays / len(poses)),
         "mrays_per_s": round(rays / total / 1e6, 2),

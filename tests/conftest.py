@@ -57,3 +57,25 @@ def real_plant_subset(tmp_path_factory, shared_data) -> Path:
 def colmap_subset_workdir(tmp_path_factory) -> Path:
     """A COLMAP work folder shared by the tests of one session (a model is computed once, reused)."""
     return tmp_path_factory.mktemp("colmap_work")
+
+
+@pytest.fixture(scope="session")
+def sim_reconstructed_scan(tmp_path_factory, sim_scan) -> Path:
+    """``sim_scan`` copied into a new database and reconstructed (robot poses, 1 mm voxels, default
+    ``ReconstructParams``): filesets ``masks``, ``cameras``, ``pointcloud``. Returns the scan
+    folder; READ-ONLY: copy it before writing into it. ``summary.json`` beside the database holds
+    the runner's summary."""
+    import json
+    import shutil
+
+    from leafprobe.config import ReconstructParams
+    from leafprobe.perception import reconstruct
+    from leafprobe.store import open_scan
+
+    db = tmp_path_factory.mktemp("sim_reconstructed")
+    (db / "romidb").touch()
+    dst = db / sim_scan.name
+    shutil.copytree(sim_scan, dst)
+    summary = reconstruct(open_scan(dst), ReconstructParams(voxel_mm=1.0))
+    (db.parent / f"{db.name}-summary.json").write_text(json.dumps(summary))
+    return dst

@@ -131,6 +131,8 @@ def gimbal(
     leaves: Annotated[Optional[int], typer.Option("--leaves", help="Simulated plant: number of leaves.")] = None,
     image_scale: Annotated[float, typer.Option("--image-scale", help="Simulated camera: picture scale "
                                                "(< 1: smaller pictures, scaled intrinsics).")] = 1.0,
+    baudrate: Annotated[int, typer.Option("--baudrate", help="Serial baud rate of the gimbal and sensor ports "
+                                          "(never 1200: that reboots a Feather M0 into its bootloader).")] = 115200,
     sim_speedup: SpeedupOption = float("inf"),
     registry_wait: RegistryWaitOption = 20.0,
     config: ConfigOption = None,
@@ -143,7 +145,8 @@ def gimbal(
     cfg = get_config(config)
     devices = gimbal_node_openers(cfg, gimbal=device, camera=camera, fluorometer=fluorometer,
                                   registry=registry, cnc_topic=cnc_topic, plant=plant, plant_seed=plant_seed,
-                                  leaves=leaves, image_scale=image_scale, sim_speedup=sim_speedup)
+                                  leaves=leaves, image_scale=image_scale, baudrate=baudrate,
+                                  sim_speedup=sim_speedup)
     guards = [DeviceGuard("gimbal", devices.gimbal),
               DeviceGuard("camera", devices.camera) if devices.camera is not None else None,
               DeviceGuard("fluorometer", devices.fluorometer) if devices.fluorometer is not None else None]

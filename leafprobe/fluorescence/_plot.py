@@ -102,7 +102,7 @@ def plot_light_curve(analysis: "TraceAnalysis", *, title: str = "") -> "Figure":
     ax.set_xscale("log")
     ax.set_xlabel("pulse intensity (µmol m⁻² s⁻¹, log scale)")
     ax.set_ylabel("F̄ / Fo − 1")
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="lower right")
     if title:
         ax.set_title(title)
     return fig

@@ -27,7 +27,7 @@ def simulate_trace(physiology: dict, protocol: FluorescenceProtocol, *, gap_m: f
         Angle between the sensor axis and the leaf normal, radians.
     location : (float, float), optional
         Measurement point in leaf-local normalised coordinates (u, v) ∈ [-1, 1]² (within-leaf
-        heterogeneity); None = leaf centre.
+        heterogeneity; points outside are clamped to the edge); None = leaf centre.
     rng : numpy.random.Generator, optional
         Noise source; default a fresh unseeded generator.
     noise : float
@@ -43,7 +43,7 @@ def simulate_trace(physiology: dict, protocol: FluorescenceProtocol, *, gap_m: f
     Raises
     ------
     ValueError
-        Unknown physiological state or parameter, negative gap, location outside [-1, 1]².
+        Unknown physiological state or parameter, negative gap, non-finite location.
 
     Examples
     --------

@@ -5,6 +5,8 @@ Public API (implementations in private modules, one per step):
 - :func:`excess_green`, :func:`otsu_threshold`, :func:`plant_mask` (``_masks.py``): silhouettes.
 - :func:`robot_cameras` (``_poses.py``): camera poses from ``approximate_pose`` and the head
   kinematics.
+- :func:`colmap_cameras`, :class:`ColmapResult` (``_colmap.py``): structure-from-motion cameras
+  (pycolmap) aligned onto the robot poses; ``_calibrate.py`` fits the rig's head kinematics to them.
 - :func:`carve`, :class:`CarveResult` (``_carve.py``): silhouette space carving.
 - :func:`surface_points` (``_pointcloud.py``): surface voxels with outward normals.
 - :func:`reconstruct` (``_reconstruct.py``): the ``leafprobe reconstruct`` stage runner.
@@ -14,6 +16,7 @@ Public API (implementations in private modules, one per step):
 """
 
 from leafprobe.perception._carve import CarveResult, carve
+from leafprobe.perception._colmap import ColmapResult, colmap_cameras
 from leafprobe.perception._masks import excess_green, otsu_threshold, plant_mask
 from leafprobe.perception._pointcloud import surface_points
 from leafprobe.perception._poses import robot_cameras
@@ -26,6 +29,8 @@ __all__ = [
     "otsu_threshold",
     "plant_mask",
     "robot_cameras",
+    "colmap_cameras",
+    "ColmapResult",
     "carve",
     "CarveResult",
     "surface_points",

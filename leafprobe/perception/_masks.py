@@ -122,7 +122,7 @@ def plant_mask(image: NDArray[np.uint8], *, threshold: float | None = 0.12, dark
         RGB image of the plant on a dark or grey background.
     threshold : float or None
         ExG threshold; ``None`` chooses it per image with Otsu's method over the pixels above
-        the darkness floor (clamped to at least 0.02, so a plant-free image stays empty).
+        the darkness floor (clamped to at least 0.05, so a plant-free grey image stays empty).
     dark_floor : int
         Pixels with ``R + G + B`` below this (0..765) are background.
     min_blob_px : int
@@ -146,7 +146,7 @@ def plant_mask(image: NDArray[np.uint8], *, threshold: float | None = 0.12, dark
     if threshold is None:
         exg = excess_green(img, dark_floor=dark_floor)
         candidates = exg[exg > -1.0]
-        threshold = max(otsu_threshold(candidates), 0.02) if candidates.size else 1.0
+        threshold = max(otsu_threshold(candidates), 0.05) if candidates.size else 1.0
     if img.dtype == np.uint8:
         mask = _exg_above(np.ascontiguousarray(img), float(threshold), int(dark_floor))
     else:

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["surface_points", "remove_small_components"]
+__all__ = ["surface_points", "remove_small_components", "sample_surface", "cloud_surface_distances"]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -119,3 +119,63 @@ def remove_small_components(occupancy: NDArray[np.bool_], min_voxels: int) -> ND
     out = np.zeros_like(occ)
     out[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = keep[labels]
     return out
+
+
+def sample_surface(vertices: NDArray[np.float64], faces: NDArray[np.integer], *, spacing_m: float = 2e-4,
+                   seed: int = 0) -> NDArray[np.float64]:
+    """Points spread over a triangle mesh, about one per ``spacing_m``-sided square of area.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float ndarray
+        Mesh vertices, metres.
+    faces : (F, 3) int ndarray
+        Triangles (vertex indices).
+    spacing_m : float
+        Target spacing of the samples, metres.
+    seed : int
+        Seed of the random barycentric coordinates.
+
+    Returns
+    -------
+    points : (N, 3) float64 ndarray
+        The vertices plus area-proportional random samples, metres.
+    """
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    rng = np.random.default_rng(seed)
+    counts = rng.poisson(area / spacing_m ** 2)
+    idx = np.repeat(np.arange(len(f)), counts)
+    r1 = np.sqrt(rng.random(len(idx)))
+    r2 = rng.random(len(idx))
+    pts = (1 - r1)[:, None] * a[idx] + (r1 * (1 - r2))[:, None] * b[idx] + (r1 * r2)[:, None] * c[idx]
+    return np.concatenate([v[np.unique(f)], pts])
+
+
+def cloud_surface_distances(points: NDArray[np.float64], surface_points: NDArray[np.float64]
+                            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Nearest-neighbour distances both ways between a cloud and a densely sampled surface.
+
+    Parameters
+    ----------
+    points : (N, 3) float ndarray
+        The reconstructed cloud, metres.
+    surface_points : (M, 3) float ndarray
+        Dense samples of the reference surface (:func:`sample_surface`), metres.
+
+    Returns
+    -------
+    cloud_to_surface : (N,) float64 ndarray
+        Metres (over-estimates the point-to-surface distance by at most the sample spacing).
+    surface_to_cloud : (M,) float64 ndarray
+        Metres.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=float)
+    s = np.asarray(surface_points, dtype=float)
+    d1, _ = cKDTree(s).query(p, workers=-1)
+    d2, _ = cKDTree(p).query(s, workers=-1)
+    return d1, d2

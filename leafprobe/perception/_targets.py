@@ -2,22 +2,28 @@
 
 For each leaf instance (metres, world frame, z up):
 
-* **normal**: trimmed PCA plane over the whole leaf (drop the 15 % largest residuals, twice). On a
+* **plane**: trimmed PCA over the whole leaf (drop the 15 % largest residuals, twice). On a
   carved cloud the leaf is a bicone symmetric about its true mid-plane, so whole-leaf PCA gives
-  the mid-plane normal where local shell normals would be tilted by the carving cone (perception
-  reference §8). Sign: out of the upper side, i.e. ``n_z > 0``; for a near-vertical leaf
-  (``|n_z| < vertical_nz``) away from the plant axis instead.
-* **footprint**: the points projected on that plane, rasterised at ``cell_m`` and hole-filled;
+  the mid-plane where local shell normals would be tilted by the carving cone (perception
+  reference §8). In that plane's frame a trimmed least-squares quadric ``M(u, v)`` through both
+  shells is the carved mid-surface.
+* **footprint**: the points projected on the plane, rasterised at ``cell_m`` and hole-filled;
   ``area_m2`` is its area (one face).
 * **centroid_m**: among footprint cells at least ``interior`` of the deepest cell's distance from
   the footprint edge (away from the margin and from the cut petiole), the cell nearest to the
-  footprint's area centroid; then the leaf mid-surface there: the mid-range (10 %/90 % quantiles)
-  of the plane offsets of the points within ``2 cells`` of it, so the point lies on the sheet, not
-  on one carved shell and not in the air above a cupped leaf.
+  footprint's area centroid. Its height: the hull meets the true sheet at the leaf margin, a
+  filled concave side (the cup of a cupped leaf) carves flat while the convex side follows the
+  sheet, and the carving cones of a flat leaf are symmetric; so the sheet lies at ``upper +
+  lower - margin`` (shell heights near the cell and the plane through the margin band), clipped
+  to the shells. Without that correction (``shell_correction=False``) the mid-range is used.
+* **normal**: the normal of ``M`` at the target (``quadric_normal=True``; else the plane normal):
+  the tangent plane of a curved leaf at its target, not the average plane. Sign: out of the
+  upper side, i.e. ``n_z > 0``; for a near-vertical leaf (``|n_z| < vertical_nz``) away from
+  the plant axis instead.
 * **flatness** ``sqrt(λ3/λ2)`` of the trimmed fit; **flags**: ``too_small`` (area below
-  ``min_area_m2``), ``carved_thick`` (median local thickness above ``max_thickness_ratio`` of the
-  leaf width: no edge-on view, the normal is unreliable), ``too_curled`` (offsets from the plane
-  beyond the local thickness exceed ``max_curl_ratio`` of the width).
+  ``min_area_m2``), ``carved_thick`` (carved thickness at the target above
+  ``max_thickness_ratio`` of the leaf width: no edge-on view, the height is uncertain),
+  ``too_curled`` (the mid-surface bends by more than ``max_curl_ratio`` of the width).
 """
 
 from __future__ import annotations
@@ -104,7 +110,9 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
     -------
     dict
         ``centroid_m`` [x, y, z], ``normal`` [x, y, z], ``area_m2``, ``points``, ``flatness``,
-        ``flags`` (list of str), ``width_m``, ``length_m``, ``thickness_m``, ``plane_rms_m``.
+        ``flags`` (list of str), ``width_m``, ``length_m`` (4 sigma extents), ``thickness_m``
+        (carved thickness at the target), ``curl_m`` (5-95 % height range of the mid-surface
+        quadric), ``plane_rms_m``.
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     c, n, w, kept = plane_fit(p, trim=trim, iterations=2)
@@ -164,33 +172,17 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
         nl = np.array([-gu, -gv, 1.0]) / np.sqrt(gu * gu + gv * gv + 1.0)
         n = nl[0] * e1 + nl[1] * e2 + nl[2] * n
     normal = orient_normal(n, centroid, plant_axis_xy, vertical_nz=vertical_nz)
-    # local thickness (per footprint cell) vs global spread about the plane
-    key = ij[:, 0] * shape[1] + ij[:, 1]
-    order = np.argsort(key)
-    ks, starts = np.unique(key[order], return_index=True)
-    hs = h[order]
-    hi = np.maximum.reduceat(hs, starts)
-    lo_h = np.minimum.reduceat(hs, starts)
-    counts = np.diff(np.append(starts, len(hs)))
-    local = (hi - lo_h)[counts >= 2]
-    # carved shells: thickness is the spread across both faces; sample 3x3 cells for robustness
-    coarse = np.floor((uv - lo) / (3 * cell_m)).astype(np.int64)
-    ck = coarse[:, 0] * (shape[1] // 3 + 2) + coarse[:, 1]
-    o2 = np.argsort(ck)
-    _, st2 = np.unique(ck[o2], return_index=True)
-    h2 = h[o2]
-    span = np.maximum.reduceat(h2, st2) - np.minimum.reduceat(h2, st2)
-    cnt2 = np.diff(np.append(st2, len(h2)))
-    span = span[cnt2 >= 4]
-    thickness = float(np.median(span)) if len(span) else float(np.median(local)) if len(local) else 0.0
+    # carved thickness at the target (both shells), and the bending of the mid-surface
+    thickness = float(h_hi - h_lo)
+    mid = _quadric_eval(coef, uv)
     width = float(4.0 * np.sqrt(w[1]))
     length = float(4.0 * np.sqrt(w[0]))
-    spread = float(np.quantile(h, 0.95) - np.quantile(h, 0.05))
+    curl = float(np.quantile(mid, 0.95) - np.quantile(mid, 0.05))
     flatness = float(np.sqrt(w[2] / w[1])) if w[1] > 0 else 1.0
     flags = []
     if area < min_area_m2:
         flags.append("too_small")
-    if width > 0 and (spread - thickness) > max_curl_ratio * width:
+    if width > 0 and curl > max_curl_ratio * width:
         flags.append("too_curled")
     if width > 0 and thickness > max_thickness_ratio * width:
         flags.append("carved_thick")
@@ -204,6 +196,7 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
         "width_m": width,
         "length_m": length,
         "thickness_m": thickness,
+        "curl_m": curl,
         "plane_rms_m": float(np.sqrt(np.mean(h[kept] ** 2))),
     }
 

@@ -16,12 +16,16 @@ Per leaf (centroid C, outward unit normal n):
    points (and the home position) around the keep-out.
 
 Clearance rule (checked on every leg, densified to ``check_step_m``): the distance from the gimbal
-centre to the occupancy is at least ``head_radius_m + clearance_m``, except on the final legs
-(P <-> S), whose end is the final standoff: there the target leaf itself is excluded (occupied
-points within ``target_exempt_radius_m`` of C do not count) and the margin ``clearance_m`` is
-waived, so the head sphere keeps at least ``head_radius_m`` from every *other* part of the plant.
-Along a final leg the head moves on a straight line towards (or away from) C, so it comes closer
-than the clearance to the target only at its final standoff.
+centre to the occupancy is at least ``head_radius_m + clearance_m`` (the head as a sphere that
+contains it in every pan/tilt, so aiming and the sensor flip at any waypoint are safe), except on
+the final legs (P <-> S), whose end is the final standoff. There the orientation is fixed (the
+sensor angles, boresight n), the target leaf itself is excluded (occupied points within
+``target_exempt_radius_m`` of C do not count) and the margin is waived: the head, modelled as a
+capsule (``head_model="capsule"``: radius ``capsule_radius_m`` around
+``G +- capsule_half_length_m * n``) or as the sphere, must not touch any *other* part of the
+plant. Along a final leg the head moves on a straight line towards (or away from) C, so it comes
+closer than the clearance to the target only at its final standoff. ``min_clearance_mm`` is the
+smallest surface gap of the head model over all legs (on final legs, to the other parts).
 """
 
 from __future__ import annotations
@@ -69,6 +73,9 @@ class PlannerSettings:
     cone_rings: int = 2
     cone_per_ring: int = 8
     target_exempt_radius_m: float = 0.06
+    head_model: str = "capsule"
+    capsule_radius_m: float = 0.02
+    capsule_half_length_m: float = 0.035
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True
@@ -97,6 +104,8 @@ class PlannerSettings:
             photo_reference=params.photo_reference, sensor_gap_m=params.sensor_gap_m,
             approach_lead_m=params.approach_lead_m, cone_deg=params.approach_cone_deg,
             target_exempt_radius_m=params.target_exempt_radius_m, check_step_m=params.check_step_m,
+            head_model=params.final_head_model, capsule_radius_m=params.capsule_radius_m,
+            capsule_half_length_m=params.capsule_half_length_m,
             home_m=None if params.home_m is None else tuple(params.home_m),
             return_home=params.return_home, exact_order_max=params.exact_order_max,
             speed_m_s=speed_m_s, accel_m_s2=params.accel_m_s2,
@@ -139,6 +148,22 @@ def _clear(occ: Occupancy | None, pts: NDArray, need: float) -> tuple[bool, floa
     return m >= need, m
 
 
+def final_clearance(others: Occupancy | None, pts: NDArray, axis: NDArray, s: PlannerSettings) -> NDArray:
+    """Surface clearance (metres; negative = contact) of the head at points of a final leg.
+
+    The head is the capsule of ``capsule_radius_m`` around ``G +- capsule_half_length_m * axis``
+    (``head_model="capsule"``) or the sphere of ``head_radius_m`` around G; ``others`` is the
+    occupancy without the target leaf.
+    """
+    pts = np.atleast_2d(pts)
+    if others is None or not len(others):
+        return np.full(len(pts), math.inf)
+    if s.head_model == "capsule":
+        h = s.capsule_half_length_m * np.asarray(axis, dtype=float)
+        return others.segment_distance(pts - h, pts + h, upper_m=s.capsule_radius_m + 0.05) - s.capsule_radius_m
+    return others.distance(pts, upper_m=s.head_radius_m + 0.05) - s.head_radius_m
+
+
 def _two_piece(e: NDArray, q: NDArray, p: NDArray, n: int) -> NDArray:
     """``n`` waypoints on the polyline E -> Q -> P that include Q (so the moves follow it exactly)."""
     l1, l2 = float(np.linalg.norm(q - e)), float(np.linalg.norm(p - q))
@@ -165,11 +190,11 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
         return ("outside_workspace",
                 f"the sensor pose {np.round(sg, 3).tolist()} m lies outside the CNC workspace")
     others = None if occ is None else occ.excluding(c, s.target_exempt_radius_m)
-    ok, dmin = _clear(others, sg[None], s.head_radius_m)
-    if not ok:
+    gap = float(final_clearance(others, sg[None], n, s)[0])
+    if gap < 0:
         return ("head_collision",
-                f"at the sensor pose the head would be {dmin * 1000:.0f} mm from another part of the "
-                f"plant (needs {s.head_radius_m * 1000:.0f} mm)")
+                f"at the sensor pose the head ({s.head_model}) would reach {-gap * 1000:.0f} mm into "
+                "another part of the plant")
     reasons = []
     z_top = float(ws.bounds[2, 1])
     for d in cone_directions(n, s.cone_deg, rings=s.cone_rings, per_ring=s.cone_per_ring):
@@ -183,8 +208,7 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
             reasons.append("head_collision")
             continue
         final = sample_curve(np.stack([pg, sg]), s.waypoints, kind="linear")
-        ok, _ = _clear(others, densify(final, s.check_step_m), s.head_radius_m)
-        if not ok:
+        if np.min(final_clearance(others, densify(final, s.check_step_m), n, s)) < 0:
             reasons.append("head_collision")
             continue
         q = pg + s.approach_lead_m * d
@@ -417,10 +441,13 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
         for seg in segments:
             pts = densify(np.asarray(seg["waypoints"]), s.check_step_m)
             final_leg = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
-            o = by_id[seg["to_leaf"]].others if final_leg else occupancy
-            d = o.distance(pts, upper_m=10.0)
+            if final_leg:
+                p = by_id[seg["to_leaf"]]
+                d = final_clearance(p.others, pts, p.normal, s)
+            else:
+                d = occupancy.distance(pts, upper_m=10.0) - s.head_radius_m
             worst = min(worst, float(d.min()))
-        min_clear = round((worst - s.head_radius_m) * 1000.0, 3) if math.isfinite(worst) else None
+        min_clear = round(worst * 1000.0, 3) if math.isfinite(worst) else None
     return {
         "targets": targets,
         "segments": segments,

@@ -83,9 +83,9 @@ def plan_paper(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLike
         segs.append({"kind": "global", "leaf_id": int(lid), "centroid": c,
                      "waypoints": _move(cur, photo, keepout, 10)})
         line = np.linspace(0.0, 1.0, 10)[:, None]
-        segs.append({"kind": "final", "leaf_id": int(lid), "centroid": c,
+        segs.append({"kind": "final", "leaf_id": int(lid), "centroid": c, "axis": n,
                      "waypoints": photo + line * (fluo - photo)})
-        segs.append({"kind": "final", "leaf_id": int(lid), "centroid": c,
+        segs.append({"kind": "final", "leaf_id": int(lid), "centroid": c, "axis": n,
                      "waypoints": fluo + line * (photo - fluo)})
         cur = photo
     segs.append({"kind": "global", "leaf_id": None, "centroid": None,
@@ -94,7 +94,8 @@ def plan_paper(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLike
 
 
 def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_radius_m: float,
-                     exempt_radius_m: float, step_m: float = 0.005) -> dict:
+                     exempt_radius_m: float, capsule_radius_m: float | None = None,
+                     capsule_half_length_m: float = 0.0, step_m: float = 0.005) -> dict:
     """Check legs against the occupancy with the head as a sphere of ``head_radius_m``.
 
     Parameters
@@ -102,7 +103,8 @@ def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_rad
     segments : sequence of dict
         Each with ``waypoints`` (M, 3) metres, ``kind`` and, for final legs (``"final"``, or
         an approach/retreat ending at the sensor/photo pose), the target ``centroid``: within
-        ``exempt_radius_m`` of it the target leaf is not an obstacle.
+        ``exempt_radius_m`` of it the target leaf is not an obstacle; with ``capsule_radius_m``,
+        final legs carrying an ``axis`` (the boresight) use the capsule head model there.
 
     Returns
     -------
@@ -115,10 +117,15 @@ def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_rad
     worst = math.inf
     for seg in segments:
         occ = occupancy
-        if seg.get("centroid") is not None and seg.get("kind") == "final":
+        final = seg.get("centroid") is not None and seg.get("kind") == "final"
+        if final:
             occ = occupancy.excluding(seg["centroid"], exempt_radius_m)
-        d = occ.distance(densify(np.asarray(seg["waypoints"], dtype=float), step_m), upper_m=10.0)
-        m = float(d.min()) - head_radius_m
+        pts = densify(np.asarray(seg["waypoints"], dtype=float), step_m)
+        if final and capsule_radius_m is not None and seg.get("axis") is not None:
+            h = capsule_half_length_m * np.asarray(seg["axis"], dtype=float)
+            m = float(occ.segment_distance(pts - h, pts + h, upper_m=10.0).min()) - capsule_radius_m
+        else:
+            m = float(occ.distance(pts, upper_m=10.0).min()) - head_radius_m
         worst = min(worst, m)
         if m < 0:
             hits += 1

@@ -29,6 +29,9 @@ def _backend(device: str, *, baudrate: int, what: str) -> SimBackend | SerialBac
         return SimBackend()
     if not device or device in ("none", "rcom"):
         raise ConfigError(f"--device for the {what} must be 'sim' or a pyserial URL, got {device!r}")
+    if baudrate == 1200:
+        raise ConfigError("--baudrate 1200 is the Arduino 'touch' that reboots a Feather M0 into its bootloader; "
+                          "use any other rate")
     return SerialBackend(port=device, baudrate=baudrate)
 
 

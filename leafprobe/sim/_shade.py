@@ -11,7 +11,7 @@ import math
 import numba as nb
 import numpy as np
 
-__all__ = ["shade_mesh", "shade_floor", "to_uint8"]
+__all__ = ["shade_mesh", "shade_floor", "to_uint8", "block_rays"]
 
 _PART_LEAF = 1
 _PART_STEM = 2
@@ -142,13 +142,13 @@ def shade_mesh(rgb, part_img, leaf_img, depth_img, ys, xs, prim, bu, bv, tfar, d
         depth_img[y, x] = t
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy, half, floor_tex,
                 tex_scale, light_level):
     """Intersect the free pixels' rays with the floor square and shade it."""
     H, W = part_img.shape
     m = floor_tex.shape[0] - 1
-    for y in range(H):
+    for y in nb.prange(H):
         for x in range(W):
             if part_img[y, x] != 0:
                 continue
@@ -172,7 +172,7 @@ def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy,
             depth_img[y, x] = t
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def to_uint8(rgb, sigma, seed):
     """Colours in [0, 1] to 8-bit, with optional zero-mean noise of standard deviation ``sigma``
     grey levels.
@@ -186,7 +186,7 @@ def to_uint8(rgb, sigma, seed):
     scale = sigma * math.sqrt(6.0)  # u1 + u2 - 1 with u ~ U(0, 1) has variance 1/6
     golden = np.uint64(0x9E3779B97F4A7C15)
     base = np.uint64(seed) * golden
-    for y in range(H):
+    for y in nb.prange(H):
         for x in range(W):
             h = base + np.uint64(y * W + x) * golden
             h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -206,3 +206,46 @@ def to_uint8(rgb, sigma, seed):
                     v = 255.0
                 out[y, x, c] = np.uint8(v)
     return out
+
+
+@nb.njit(cache=True, nogil=True)
+def block_rays(blocks, x0, y0, block, W, H, xn, yn, rt):
+    """Pixels and world ray directions of every pixel in the marked blocks.
+
+    ``blocks[i, j]`` covers pixels ``x0 + block * j ...`` and ``y0 + block * i ...`` (clipped to
+    the image). Directions are ``rt @ (xn, yn, 1)`` (unnormalised; unit depth).
+    """
+    nby, nbx = blocks.shape
+    n = 0
+    for i in range(nby):
+        for j in range(nbx):
+            if blocks[i, j]:
+                h = min(block, H - (y0 + block * i))
+                w = min(block, W - (x0 + block * j))
+                if h > 0 and w > 0:
+                    n += h * w
+    ys = np.empty(n, dtype=np.int64)
+    xs = np.empty(n, dtype=np.int64)
+    dirs = np.empty((n, 3), dtype=np.float32)
+    k = 0
+    for i in range(nby):
+        for j in range(nbx):
+            if not blocks[i, j]:
+                continue
+            for dy in range(block):
+                y = y0 + block * i + dy
+                if y >= H:
+                    break
+                for dx in range(block):
+                    x = x0 + block * j + dx
+                    if x >= W:
+                        break
+                    a = xn[y, x]
+                    b = yn[y, x]
+                    ys[k] = y
+                    xs[k] = x
+                    dirs[k, 0] = a * rt[0, 0] + b * rt[0, 1] + rt[0, 2]
+                    dirs[k, 1] = a * rt[1, 0] + b * rt[1, 1] + rt[1, 2]
+                    dirs[k, 2] = a * rt[2, 0] + b * rt[2, 1] + rt[2, 2]
+                    k += 1
+    return ys, xs, dirs

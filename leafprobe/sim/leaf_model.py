@@ -226,7 +226,7 @@ class SensorModel:
         Sample period factor (period = tick_factor / f).
     """
 
-    gain_counts: float = 60000.0
+    gain_counts: float = 50000.0
     d0_m: float = 0.0025
     read_noise_counts: float = 5.0
     shot_counts: float = 2.0

@@ -188,7 +188,8 @@ def params_at(physiology: dict, location: tuple[float, float] | None = None) -> 
         As returned by :func:`sample_leaf_physiology` (``params`` may be partial: missing names
         take the state's defaults).
     location : (float, float), optional
-        Leaf-local normalised coordinates (u, v) ∈ [-1, 1]²; None = the leaf centre (0, 0).
+        Leaf-local normalised coordinates (u, v) ∈ [-1, 1]²; None = the leaf centre (0, 0). Points
+        outside are clamped to the square (the gradient is not extrapolated).
 
     Returns
     -------
@@ -197,7 +198,7 @@ def params_at(physiology: dict, location: tuple[float, float] | None = None) -> 
     Raises
     ------
     ValueError
-        Unknown state or model, unknown parameter name, location outside [-1, 1]².
+        Unknown state or model, unknown parameter name, non-finite location.
     """
     if not isinstance(physiology, dict):
         raise ValueError(f"physiology must be a dict from sample_leaf_physiology, got {type(physiology).__name__}")
@@ -213,8 +214,11 @@ def params_at(physiology: dict, location: tuple[float, float] | None = None) -> 
         raise ValueError(f"unknown physiology parameter(s) {unknown}; known: {sorted(p)}")
     p.update({k: float(v) for k, v in given.items()})
     u, v = (0.0, 0.0) if location is None else (float(location[0]), float(location[1]))
-    if not (math.isfinite(u) and math.isfinite(v)) or abs(u) > 1 + 1e-9 or abs(v) > 1 + 1e-9:
-        raise ValueError(f"location (u, v) must lie in [-1, 1]², got {location}")
+    if not (math.isfinite(u) and math.isfinite(v)):
+        raise ValueError(f"location (u, v) must be finite numbers, got {location}")
+    # A point past the leaf edge (a sensor footprint overlapping it) takes the edge's values: the
+    # linear gradient is not extrapolated.
+    u, v = min(max(u, -1.0), 1.0), min(max(v, -1.0), 1.0)
     for name, g in (physiology.get("gradient") or {}).items():
         if name not in p:
             raise ValueError(f"unknown gradient parameter {name!r}")

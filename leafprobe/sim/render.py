@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from leafprobe.geometry import CameraIntrinsics, CameraPose
-from leafprobe.sim._shade import shade_floor, shade_mesh, to_uint8
+from leafprobe.sim._shade import block_rays, shade_floor, shade_mesh, to_uint8
 from leafprobe.sim.plants import Plant
 
 logger = logging.getLogger(__name__)
@@ -249,7 +249,7 @@ class Renderer:
         """
         H, W = intrinsics.height, intrinsics.width
         xn, yn = self._normalised(intrinsics)
-        Rt = pose.rotation.T.astype(np.float32)  # columns: camera axes in the world
+        Rt = np.ascontiguousarray(pose.rotation.T, dtype=np.float32)  # columns: camera axes in the world
         C = pose.centre.astype(np.float32)
         rgb = np.zeros((H, W, 3), dtype=np.float32)
         part = np.zeros((H, W), dtype=np.int8)
@@ -271,34 +271,31 @@ class Renderer:
             hit_c = self._cast(np.ascontiguousarray(o), np.ascontiguousarray(d, dtype=np.float32))["primID"] >= 0
             rays += len(d)
             hit_c = hit_c.reshape(len(gy), len(gx))
+            # a block with a grid hit on a corner; a convex or straight silhouette cannot enter a
+            # block whose four corners all miss, so these need no growing
             blocks = hit_c[:-1, :-1] | hit_c[1:, :-1] | hit_c[:-1, 1:] | hit_c[1:, 1:]
+            # plus the blocks (and their neighbours) that hold a projected edge point: thin parts
+            marks = np.zeros_like(blocks)
             mu, mv, mdepth = _project(self._marks, pose, intrinsics)
             bx = np.floor((mu - x0) / _BLOCK)
             by = np.floor((mv - y0) / _BLOCK)
             ok = (mdepth > 1e-3) & (bx >= 0) & (by >= 0) & (bx < blocks.shape[1]) & (by < blocks.shape[0])
-            blocks[by[ok].astype(np.int64), bx[ok].astype(np.int64)] = True
-            grown = blocks.copy()
-            grown[1:] |= blocks[:-1]
-            grown[:-1] |= blocks[1:]
+            marks[by[ok].astype(np.int64), bx[ok].astype(np.int64)] = True
+            grown = marks.copy()
+            grown[1:] |= marks[:-1]
+            grown[:-1] |= marks[1:]
             g2 = grown.copy()
             g2[:, 1:] |= grown[:, :-1]
             g2[:, :-1] |= grown[:, 1:]
-            pix = np.repeat(np.repeat(g2, _BLOCK, axis=0), _BLOCK, axis=1)
-            pix = pix[: y1 - y0, : x1 - x0]
-            ys, xs = np.nonzero(pix)
-            ys += y0
-            xs += x0
-            dx = xn[ys, xs]
-            dy = yn[ys, xs]
-            d = dx[:, None] * Rt[:, 0] + dy[:, None] * Rt[:, 1] + Rt[:, 2]
-            d = np.ascontiguousarray(d, dtype=np.float32)
+            g2 |= blocks
+            ys, xs, d = block_rays(g2, x0, y0, _BLOCK, W, H, xn, yn, Rt)
             o = np.ascontiguousarray(np.broadcast_to(C, d.shape), dtype=np.float32)
             res = self._cast(o, d)
             rays += len(d)
             prim = res["primID"]
             ok = prim >= 0
             if np.any(ok):
-                shade_mesh(rgb, part, leaf_id, depth, ys[ok].astype(np.int64), xs[ok].astype(np.int64),
+                shade_mesh(rgb, part, leaf_id, depth, ys[ok], xs[ok],
                            prim[ok].astype(np.int64), res["u"][ok], res["v"][ok], res["tfar"][ok],
                            d[ok], C, self._vnormals, self._faces, self._uv, self._part, self._leaf,
                            self._leaf_offset, self._leaf_colour, self._leaf_tex, self._floor_tex,

@@ -41,14 +41,17 @@ def test_line_is_linear_with_exact_lambda_convention():
 
 
 def test_lambda_not_sqrt_lambda():
-    # an anisotropic Gaussian blob with sigma (4, 2, 1): e ~ (16, 4, 1)/21 -> L = 0.75, P = 0.1875
-    rng = np.random.default_rng(0)
-    p = rng.normal(size=(20000, 3)) * [4.0, 2.0, 1.0] * 0.001
-    f = compute_features(p, scales=(100, 1000, 5000))
-    i = np.argmin(np.linalg.norm(p, axis=1))
-    assert f.column("linearity_k5000")[i] == pytest.approx(0.75, abs=0.03)
-    assert f.column("planarity_k5000")[i] == pytest.approx(0.1875, abs=0.03)
-    assert f.column("scattering_k5000")[i] == pytest.approx(1 / 16, abs=0.01)
+    # 7 points: the centre and +-4, +-2, +-1 mm on the axes: lambda ~ (16, 4, 1), so with
+    # e_i = lambda_i / sum: L = 0.75, P = 0.1875, S = 1/16 (the sqrt-lambda variant gives 0.5)
+    p = np.array([[0, 0, 0], [4, 0, 0], [-4, 0, 0], [0, 2, 0], [0, -2, 0], [0, 0, 1], [0, 0, -1]]) * 0.001
+    f = compute_features(p, scales=(3, 5, 7))
+    assert f.column("linearity_k7")[0] == pytest.approx(0.75)
+    assert f.column("planarity_k7")[0] == pytest.approx(0.1875)
+    assert f.column("scattering_k7")[0] == pytest.approx(1 / 16)
+    assert f.column("curvature_k7")[0] == pytest.approx(1 / 21)
+    assert f.column("verticality_k7")[0] == pytest.approx(0.0)
+    assert f.column("width_mm_k7")[0] == pytest.approx(np.sqrt(2 * 4 / 7))
+    assert f.column("thickness_mm_k7")[0] == pytest.approx(np.sqrt(2 * 1 / 7))
 
 
 def test_seeds_cover_every_point_and_keep_names():

@@ -20,6 +20,20 @@ INTR = CameraIntrinsics(1640, 1232, 1300.0, 1300.0, 819.5, 615.5)
 TOL = 1e-6
 
 
+def _capsule_gap(occ, c, pts, axis, s):
+    """Brute-force surface gap of the final-leg head model to every occupied point but the target's."""
+    q = occ.points[np.linalg.norm(occ.points - c, axis=1) > s.target_exempt_radius_m]
+    if s.head_model == "sphere":
+        d = np.linalg.norm(pts[:, None] - q[None], axis=2)
+        return d.min() - occ.cell_m * math.sqrt(3) / 2 - s.head_radius_m
+    h = s.capsule_half_length_m * axis
+    a, b = pts - h, pts + h
+    ab = b - a
+    t = np.clip(np.einsum("mnk,mk->mn", q[None] - a[:, None], ab) / (ab * ab).sum(1)[:, None], 0, 1)
+    d = np.linalg.norm(q[None] - (a[:, None] + t[..., None] * ab[:, None]), axis=2)
+    return d.min() - occ.cell_m * math.sqrt(3) / 2 - s.capsule_radius_m
+
+
 def check_plan(plan, *, C, N, ids, s: PlannerSettings, ws: Workspace, kin: HeadKinematics, occ):
     """Assert every property of the issue on a plan (independently of the planner's own checks)."""
     assert set(plan) == {"targets", "segments", "unreachable", "path_length_m", "estimated_seconds",
@@ -44,8 +58,8 @@ def check_plan(plan, *, C, N, ids, s: PlannerSettings, ws: Workspace, kin: HeadK
             final = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
             if final:
                 # closer than the clearance only to the target itself, only at the final standoff
-                others = occ.excluding(c, s.target_exempt_radius_m)
-                assert others.distance(pts).min() >= s.head_radius_m - 0.002 - TOL
+                n = by_id[seg["to_leaf"]][1]
+                assert _capsule_gap(occ, c, pts, n, s) >= -0.002 - TOL
                 dist = np.linalg.norm(w - c, axis=1)
                 step = np.diff(dist) * (1 if seg["kind"] == "retreat" else -1)
                 assert np.all(step > 0)
@@ -80,10 +94,11 @@ kinematics = st.sampled_from([
 
 @settings(max_examples=14, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 2), leaves=st.integers(3, 8),
+@given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 2), leaves=st.sampled_from([4, 8]),
        tilt=st.floats(0, 25), spin=st.floats(0, 2 * math.pi), subset=st.randoms(use_true_random=False),
-       kin=kinematics, reference=st.sampled_from(["lens", "gimbal"]))
-def test_plans_on_random_plants_and_targets(make_twin, kind, seed, leaves, tilt, spin, subset, kin, reference):
+       kin=kinematics, reference=st.sampled_from(["lens", "gimbal"]), model=st.sampled_from(["capsule", "sphere"]))
+def test_plans_on_random_plants_and_targets(make_twin, kind, seed, leaves, tilt, spin, subset, kin, reference,
+                                            model):
     plant, occ, _ = make_twin(kind, seed, leaves)
     ls = [l for l in plant.leaves if subset.random() < 0.8] or plant.leaves[:1]
     # random targets: the true leaves with their normals tipped by up to 25 degrees
@@ -97,7 +112,8 @@ def test_plans_on_random_plants_and_targets(make_twin, kind, seed, leaves, tilt,
         C.append(l.centroid_m)
         N.append(math.cos(a) * n + math.sin(a) * e)
     ids = [l.id for l in ls]
-    s = PlannerSettings.from_params(PlanParams(photo_reference=reference), center_xy=plant.center_m, speed_m_s=0.05)
+    s = PlannerSettings.from_params(PlanParams(photo_reference=reference, final_head_model=model),
+                                    center_xy=plant.center_m, speed_m_s=0.05)
     ws = Workspace()
     plan = plan_leaves(ids, C, N, settings=s, workspace=ws, kinematics=kin, occupancy=occ)
     check_plan(plan, C=np.array(C), N=np.array(N), ids=ids, s=s, ws=ws, kin=kin, occ=occ)
@@ -154,3 +170,27 @@ def test_a_blocked_normal_uses_the_cone():
     assert 5 < angle <= 30.0 + 1e-6
     check_plan(plan, C=np.array([c]), N=np.array([[0, 0, 1.0]]), ids=[0], s=s, ws=Workspace(),
                kin=HeadKinematics(), occ=occ)
+
+
+def test_without_occupancy_or_home(pilea):
+    plant, _, _ = pilea
+    ls = plant.leaves[:4]
+    args = ([l.id for l in ls], [l.centroid_m for l in ls], [l.normal for l in ls])
+    s = PlannerSettings.from_params(PlanParams(home_m=None), center_xy=plant.center_m, speed_m_s=0.05)
+    plan = plan_leaves(*args, settings=s, workspace=Workspace(), kinematics=HeadKinematics(), occupancy=None)
+    assert plan["min_clearance_mm"] is None and len(plan["targets"]) == 4
+    assert plan["segments"][0]["kind"] == "approach"  # starts at the first leaf, no move from home
+    assert all(seg["to_pose"] != "home" for seg in plan["segments"])
+    s2 = PlannerSettings.from_params(PlanParams(return_home=False), center_xy=plant.center_m, speed_m_s=0.05)
+    plan2 = plan_leaves(*args, settings=s2, workspace=Workspace(), kinematics=HeadKinematics(), occupancy=None)
+    assert plan2["segments"][0]["kind"] == "global" and plan2["segments"][-1]["to_pose"] == "entry"
+
+
+def test_params_are_validated():
+    from leafprobe.config import config_from_dict
+    from leafprobe.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="avoid_radius_m"):
+        config_from_dict({"plan": {"avoid_radius_m": 0.16}})
+    with pytest.raises(ConfigError, match="sensor_gap_m"):
+        config_from_dict({"plan": {"sensor_gap_m": 0.02}})

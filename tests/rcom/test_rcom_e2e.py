@@ -90,3 +90,17 @@ def test_backends_safety_through_the_nodes(nodes):
             rig.cnc.move_to([0.3, 0.3, -0.1])
         rig.cnc.home()
         rig.cnc.move_to([0.3, 0.3, -0.1])
+
+
+def test_fluorescence_through_the_gimbal_node(nodes):
+    from leafprobe.fluorescence import FluorescenceProtocol, Phase, Trace
+
+    cfg = _rcom_config(nodes.registry)
+    protocol = FluorescenceProtocol("short", (Phase("dark", "dark", 2.0, 0.0, 10.0),
+                                              Phase("flash", "flash", 0.5, 5000.0, 50.0)))
+    with open_rig(cfg.rig, fluorometer=True) as rig:
+        assert type(rig.ambit).__name__ == "RcomFluorometer"
+        assert rig.ambit.identify()
+        trace = rig.ambit.run(protocol)
+    assert isinstance(trace, Trace) and len(trace) == sum(protocol.points())
+    assert np.all(np.isfinite(trace.fluorescence))

@@ -117,14 +117,14 @@ def test_cnc_refuses_before_motion(cnc_node, method, params):
 
 
 def test_refusal_not_queued_behind_motion_and_estop(registry):
-    # real-time motion: 0.3 m at 0.1 m/s = 3 s on the wall clock
+    # real-time motion: 0.3 m at 0.2 m/s = 1.5 s on the wall clock
     node = CncNode(registry, clock=SimClock(speedup=1.0))
     with local_node(node.methods, topic="cnc", registry=registry):
         with RcomClient(topic="cnc", registry=registry, timeout_s=10) as mover, \
                 RcomClient(topic="cnc", registry=registry, timeout_s=5) as other:
             mover.call("cnc-homing", timeout_s=10)
             done = threading.Event()
-            threading.Thread(target=lambda: (mover.call("cnc-moveto", {"x": 0.3, "speed": 0.2}), done.set()),
+            threading.Thread(target=lambda: (mover.call("cnc-moveto", {"x": 0.3, "speed": 0.4}), done.set()),
                              daemon=True).start()
             time.sleep(0.3)
             t0 = time.perf_counter()

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
+from leafprobe.devices._serial_io import LineBuffer, read_available
 from leafprobe.errors import (
     DeviceError,
     DeviceTimeoutError,
@@ -305,7 +306,7 @@ class GrblCNC(DeviceBase):
         self._read_timeout_s = min(float(read_timeout_s), self.timeout_s)
         self._serial_factory = serial_factory or serial.serial_for_url
         self._ser: serial.SerialBase | None = None
-        self._rxbuf = bytearray()
+        self._rxbuf = LineBuffer()
         self._pending: deque[int] = deque()
         self._homed = False
         self._desync = False
@@ -716,19 +717,20 @@ class GrblCNC(DeviceBase):
 
     def _read_line(self) -> str | None:
         """One line from grbl (terminator stripped), or None after ``read_timeout_s``."""
-        while b"\n" not in self._rxbuf:
+        while True:
+            line = self._rxbuf.pop_line()
+            if line is not None:
+                raw = line
+                break
             if self._ser is None:
                 raise PositionLostError(f"{self.name}: no connection to grbl on {self.port}; call home() to reconnect")
             try:
-                waiting = self._ser.in_waiting
-                chunk = self._ser.read(waiting if waiting else 1)
+                chunk = read_available(self._ser, self._read_timeout_s)
             except (OSError, serial.SerialException) as err:
                 raise self._lost_link(err) from None
             if not chunk:
                 return None
-            self._rxbuf += chunk
-        raw, _, rest = self._rxbuf.partition(b"\n")
-        self._rxbuf = bytearray(rest)
+            self._rxbuf.feed(chunk)
         self.log.debug("<- %r", bytes(raw))
         return raw.decode("ascii", errors="replace").strip("\r\x00 ")
 

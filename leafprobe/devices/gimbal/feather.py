@@ -30,6 +30,7 @@ import serial
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
+from leafprobe.devices._serial_io import LineBuffer, read_available
 from leafprobe.errors import DeviceError, DeviceTimeoutError, FirmwareError, PositionLostError
 
 if TYPE_CHECKING:
@@ -149,7 +150,7 @@ class FeatherGimbal(DeviceBase):
         self._read_timeout_s = min(float(read_timeout_s), self.timeout_s)
         self._serial_factory = serial_factory or serial.serial_for_url
         self._ser: serial.SerialBase | None = None
-        self._rxbuf = bytearray()
+        self._rxbuf = LineBuffer()
         self._steps: tuple[int, int] | None = None  # None: position unknown
         self._pan_known = False
         #: Every command line written, for tests and debugging.
@@ -362,20 +363,21 @@ class FeatherGimbal(DeviceBase):
         self._ser = None
 
     def _read_line(self) -> str | None:
-        while b"\n" not in self._rxbuf:
+        while True:
+            line = self._rxbuf.pop_line()
+            if line is not None:
+                raw = line
+                break
             if self._ser is None:
                 raise PositionLostError(f"{self.name}: no connection to the gimbal on {self.port}; call home()")
             try:
-                waiting = self._ser.in_waiting
-                chunk = self._ser.read(waiting if waiting else 1)
+                chunk = read_available(self._ser, self._read_timeout_s)
             except (OSError, serial.SerialException) as err:
                 self._drop_port()
                 raise PositionLostError(f"{self.name}: lost the connection to the gimbal ({err}); call home()") from None
             if not chunk:
                 return None
-            self._rxbuf += chunk
-        raw, _, rest = self._rxbuf.partition(b"\n")
-        self._rxbuf = bytearray(rest)
+            self._rxbuf.feed(chunk)
         line = raw.decode("ascii", errors="replace").strip()
         self.log.debug("<- %r", line)
         return line

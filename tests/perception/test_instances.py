@@ -1,0 +1,77 @@
+"""Leaf instances: separate leaves, noise reassignment, merge of one leaf cut in two, split."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from leafprobe.perception._instances import _merge, _split, leaf_instances, plane_fit
+
+from leafclouds import carved_leaf
+
+
+def _leaves(rng):
+    a = carved_leaf(np.array([0.0, 0.0, 0.0]), [0, 0, 1], 0.02, 0.012, rng=rng)
+    b = carved_leaf(np.array([0.06, 0.0, 0.01]), [0.3, 0, 1], 0.02, 0.012, rng=rng)
+    c = carved_leaf(np.array([0.0, 0.06, 0.02]), [0, -0.4, 1], 0.015, 0.01, rng=rng)
+    return a, b, c
+
+
+def test_three_separate_leaves_are_three_instances():
+    rng = np.random.default_rng(0)
+    a, b, c = _leaves(rng)
+    p = np.concatenate([a, b, c])
+    truth = np.repeat([0, 1, 2], [len(a), len(b), len(c)])
+    lab = leaf_instances(p, cell_m=0.002)
+    assert lab.min() >= 0 and lab.max() == 2
+    for k in range(3):  # each true leaf is one found instance, each found instance one leaf
+        assert len(np.unique(lab[truth == k])) == 1
+    assert len({lab[truth == k][0] for k in range(3)}) == 3
+
+
+def test_isolated_noise_is_dropped_and_near_noise_joins():
+    rng = np.random.default_rng(1)
+    a, _, _ = _leaves(rng)
+    far = np.array([[0.3, 0.3, 0.3]])
+    lab = leaf_instances(np.concatenate([a, far]), cell_m=0.002)
+    assert lab[-1] == -1 and (lab[:-1] == 0).all()
+    assert leaf_instances(np.zeros((0, 3)), cell_m=0.002).size == 0
+    assert (leaf_instances(a[:10], cell_m=0.002) == -1).all()  # too few for a leaf
+
+
+def test_merge_joins_a_leaf_cut_in_two_but_not_two_touching_leaves_at_an_angle():
+    rng = np.random.default_rng(2)
+    a = carved_leaf(np.zeros(3), [0, 0, 1], 0.02, 0.012, rng=rng, theta_deg=3)
+    cut = (a[:, 0] > 0).astype(np.int64)
+    merged = _merge(a, cut, contact_m=0.0035, merge_distance_m=0.015, merge_angle_deg=15, max_flatness=0.35)
+    assert merged.max() == 0
+    # two flat leaves meeting along an edge at 60 degrees stay two
+    u = rng.random((3000, 2)) * [0.03, 0.02]
+    left = np.column_stack([u[:, 0], u[:, 1], np.zeros(len(u))])
+    t = np.radians(60)
+    right = np.column_stack([-u[:, 0] * np.cos(t), u[:, 1], u[:, 0] * np.sin(t)])
+    p = np.concatenate([left, right])
+    lab = np.repeat([0, 1], len(u))
+    assert _merge(p, lab, contact_m=0.0035, merge_distance_m=0.015, merge_angle_deg=15, max_flatness=0.35).max() == 1
+
+
+def test_split_separates_two_leaves_joined_at_an_angle():
+    rng = np.random.default_rng(3)
+    u = rng.random((3000, 2)) * [0.03, 0.02]
+    left = np.column_stack([u[:, 0], u[:, 1], np.zeros(len(u))])
+    t = np.radians(90)
+    right = np.column_stack([-u[:, 0] * np.cos(t) - 0.001, u[:, 1], u[:, 0] * np.sin(t)])
+    p = np.concatenate([left, right])
+    out = _split(p, np.zeros(len(p), np.int64), max_flatness=0.35, min_samples=100, seed=0)
+    assert out.max() == 1
+    truth = np.repeat([0, 1], len(u))
+    agree = max((out == truth).mean(), (out != truth).mean())
+    assert agree > 0.9
+
+
+def test_trimmed_plane_fit_ignores_a_petiole():
+    rng = np.random.default_rng(4)
+    sheet = np.column_stack([rng.random((2000, 2)) * 0.03, np.zeros(2000)])
+    petiole = np.column_stack([np.full(200, 0.015), np.full(200, 0.015), np.linspace(-0.02, 0, 200)])
+    c, n, w, kept = plane_fit(np.concatenate([sheet, petiole]))
+    assert abs(n[2]) > np.cos(np.radians(1.0))
+    assert kept[2000:].mean() < 0.5
