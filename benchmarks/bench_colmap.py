@@ -115,9 +115,10 @@ def run(args: list[str]) -> dict:
             paths, approx = scan_views(scan28)
             calibrated = base.model_copy(update={"kinematics": cal.kinematics, "intrinsics": cal.intrinsics})
             robot = robot_cameras(approx, calibrated.kinematics.to_kinematics())
+            # an independent reconstruction: COLMAP estimates its own camera for this scan
             res28 = colmap_cameras(paths, robot, calibrated.intrinsics.to_intrinsics(), camera_model="RADIAL",
                                    workdir=work("chenopodium-20250728"), reuse=cache is not None,
-                                   max_image_size=opts.max_image_size)
+                                   max_image_size=opts.max_image_size, use_prior_intrinsics=False)
             d, a = pose_differences(robot, res28.poses)
             naive = robot_cameras(approx, KinematicsConfig(pan_zero_deg=90.0).to_kinematics())
             # the same COLMAP model aligned onto the uncalibrated robot poses

@@ -8,8 +8,11 @@ an occupancy from the ground-truth mesh (vertices + 20 000 surface samples, 4 mm
 
 - the planning time of ``plan_leaves`` (wall and CPU seconds), optimal order;
 - total path length with the optimal order vs the baseline (leaf id) and azimuth orders;
-- the published cylinder-only planner (``plan_paper``) checked against the occupancy with the
-  head sphere: how many of its legs and leaves would hit the plant; the same check on our plans.
+- the published cylinder-only planner (``plan_paper``) checked against the true plant surface
+  (exact mesh samples) with the head model (sphere; capsule on the last legs, target leaf
+  excluded): how many of its legs and leaves would hit the plant; the same check on our plans.
+
+Chenopodium cannot hold 20 leaves without contact: the largest count that fits is used.
 """
 
 from __future__ import annotations
@@ -21,12 +24,22 @@ import numpy as np
 
 
 def _twin(kind: str, seed: int, leaves: int):
+    """The plant (fewer leaves if that many cannot be placed), the planner's occupancy (4 mm
+    cells) and the truth used to judge collisions (exact surface samples, no cells)."""
+    from leafprobe.errors import ConfigError
     from leafprobe.planning import Occupancy
     from leafprobe.sim.plants import generate_plant
 
-    plant = generate_plant(kind, seed=seed, leaves=leaves)
-    pts = np.concatenate([plant.mesh.vertices, plant.mesh.sample(20000, seed=seed)])
-    return plant, Occupancy.from_points(pts, cell_m=0.004)
+    while True:
+        try:
+            plant = generate_plant(kind, seed=seed, leaves=leaves)
+            break
+        except ConfigError:
+            if leaves <= 1:
+                raise
+            leaves -= 1
+    pts = np.concatenate([plant.mesh.vertices, plant.mesh.sample(40000, seed=seed)])
+    return plant, Occupancy.from_points(pts, cell_m=0.004), Occupancy(pts)
 
 
 def _ours_as_checked(plan: dict, centroids: dict, normals: dict) -> list[dict]:
@@ -58,7 +71,7 @@ def run(args: list[str]) -> dict:
     rows = []
     for k, seed in enumerate(opts.seeds):
         kind = opts.kinds[k % len(opts.kinds)]
-        plant, occ = _twin(kind, seed, opts.leaves)
+        plant, occ, truth = _twin(kind, seed, opts.leaves)
         s = PlannerSettings.from_params(params, center_xy=plant.center_m, speed_m_s=0.05)
         ids = [l.id for l in plant.leaves]
         C = np.array([l.centroid_m for l in plant.leaves])
@@ -73,9 +86,9 @@ def run(args: list[str]) -> dict:
         norms = {i: n / np.linalg.norm(n) for i, n in zip(ids, N)}
         head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
                     capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)
-        ours = count_collisions(_ours_as_checked(best, cents, norms), occ, **head)
+        ours = count_collisions(_ours_as_checked(best, cents, norms), truth, **head)
         paper_segs = plan_paper(ids, C, N, center_xy=plant.center_m)
-        paper = count_collisions(paper_segs, occ, **head)
+        paper = count_collisions(paper_segs, truth, **head)
         paper_leaves = len({sg["leaf_id"] for sg in paper_segs if sg["leaf_id"] is not None})
         rows.append({
             "kind": kind, "seed": seed, "leaves": len(ids), "reachable": len(best["targets"]),
@@ -141,7 +154,7 @@ def _run_recon(opts) -> dict:
             result = plan(scan, cfg.plan, cfg.rig)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             ids, C, N, _ = read_leaves(scan)
-            _, truth = _twin(kind, seed, opts.leaves)
+            _, _, truth = _twin(kind, seed, opts.leaves)
             s = cfg.plan
             head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
                         capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)

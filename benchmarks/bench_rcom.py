@@ -3,7 +3,8 @@
 Starts a registry and a CNC node (``leafprobe node cnc --device sim``) as subprocesses on
 127.0.0.1, looks the node up through the registry, then times ``--calls`` synchronous calls
 (``RcomClient.call``, i.e. the path every RCOM device backend takes) after ``--warmup`` untimed
-ones; also through the device backend (``RcomCNC.get_position``).
+ones; also through the device backend (``RcomCNC.get_position``), and with the node's server in
+the benchmark's own process (same wire, no process boundary) for comparison.
 
 Usage: ``python benchmarks/run.py rcom [--calls 2000] [--warmup 200] --json``
 """
@@ -60,12 +61,31 @@ def run(args: list[str]) -> dict:
                 t = time.perf_counter()
                 cnc.get_position()
                 backend.append(time.perf_counter() - t)
+    # the same round trip with the node in this process (its threads): no process boundary
+    from leafprobe.devices.cnc.sim import SimCNC
+    from leafprobe.geometry import Workspace
+    from leafprobe.rcom import RcomServer
+    from leafprobe.rcom.nodes import DeviceGuard, cnc_methods
+
+    guard = DeviceGuard("cnc", lambda: SimCNC())
+    guard.open()
+    with RcomServer(cnc_methods(guard, workspace=Workspace(), max_speed_m_s=0.1), name="cnc") as server:
+        with RcomClient(server.address, timeout_s=5) as client:
+            for _ in range(opts.warmup):
+                client.call("cnc-get-position")
+            inproc = []
+            for _ in range(opts.calls):
+                t = time.perf_counter()
+                client.call("cnc-get-position")
+                inproc.append(time.perf_counter() - t)
+    guard.close()
     return {
         "method": "cnc-get-position",
         "transport": "ws loopback, separate processes",
         "calls": opts.calls,
         "client": _stats(samples),
         "backend_RcomCNC": _stats(backend),
+        "node_in_process": _stats(inproc),
         "node_startup_s": startup_s,
     }
 

@@ -2,9 +2,10 @@
 
 ``python benchmarks/run.py render --json`` (or ``python benchmarks/bench_render.py``). Options:
 ``--views N`` (default 80), ``--plant pilea|chenopodium``, ``--seed S``, ``--scale F``,
-``--threads T`` (rays of a view split over T threads; default 2), ``--workers W`` (views rendered
-W at a time; default 1), ``--noise SIGMA`` (default 1.5, as in a scan). Goal: <= 20 s for 80 views
-on 2 cores.
+``--threads T`` (rays of a view split over T threads; default 1), ``--workers W`` (views rendered
+W at a time in threads; default 2: embree and the numba kernels release the GIL), ``--noise SIGMA``
+(default 1.5, as in a scan). Goal: <= 20 s for 80 views on 2 cores. ``cpu_seconds`` (process CPU
+time) is reported too: on a busy machine it shows the work independently of the wait.
 """
 
 from __future__ import annotations
@@ -33,8 +34,8 @@ def run(args: list[str]) -> dict:
     p.add_argument("--plant", default="pilea")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scale", type=float, default=1.0)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
     p.add_argument("--noise", type=float, default=1.5)
     a = p.parse_args(args)
     cfg = Config()

@@ -106,6 +106,9 @@ class KinematicsConfig(_Model):
     pan_sign: Literal[1, -1] = 1
     tilt_zero_deg: float = 0.0
     camera_roll_deg: float = 0.0
+    #: Pan axis tilt from world +z: rotation about world x, then world y (degrees); see
+    #: :attr:`leafprobe.geometry.HeadKinematics.pan_axis_tilt_rad` (``leafprobe calibrate`` fits it).
+    pan_axis_tilt_deg: tuple[float, float] = (0.0, 0.0)
 
     def to_kinematics(self) -> HeadKinematics:
         return HeadKinematics(
@@ -115,6 +118,7 @@ class KinematicsConfig(_Model):
             pan_sign=self.pan_sign,
             tilt_zero_rad=math.radians(self.tilt_zero_deg),
             camera_roll_rad=math.radians(self.camera_roll_deg),
+            pan_axis_tilt_rad=(math.radians(self.pan_axis_tilt_deg[0]), math.radians(self.pan_axis_tilt_deg[1])),
         )
 
 
@@ -304,7 +308,7 @@ class SegmentParams(_Model):
     scales: tuple[int, int, int] = (30, 100, 300)
     seed_voxels: float = Field(2.0, gt=0)
     smoothing_iterations: int = Field(2, ge=0, le=20)
-    leaf_threshold: float = Field(0.5, gt=0, lt=1)
+    leaf_threshold: float = Field(0.35, gt=0, lt=1)
     min_leaf_area_cm2: float = Field(1.0, gt=0)
     hdbscan_max_points: int = Field(20000, ge=1000)
     merge_distance_mm: float = Field(15.0, ge=0)
@@ -391,6 +395,9 @@ class AnalyzeParams(_Model):
     saturation_counts: float = Field(65535, gt=0, description="detector ceiling, counts (clipping flag)")
     min_signal_counts: float = Field(300.0, ge=0, description="flash peak below this is flagged low_signal, counts")
     outlier_z: float = Field(2.5, gt=0, description="robust z beyond which a leaf stands out in the plant summary")
+    dictionary_atoms: int = Field(
+        4, ge=0, description="atoms of the trace dictionary learnt per scan (codes per trace); 0 disables"
+    )
 
 
 # ------------------------------------------------------------------------------------- top level

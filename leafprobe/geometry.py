@@ -275,6 +275,12 @@ class HeadKinematics:
         a fixed angle: negative).
     camera_roll_rad : float
         Fixed roll of the camera about its optical axis, radians.
+    pan_axis_tilt_rad : (2,) tuple of float
+        Tilt of the gimbal's pan axis away from world +z, as a rotation of the whole head about
+        world x by the first angle, then about world y by the second (radians; a gimbal mounted
+        slightly crooked on the CNC). ``camera_pose`` and ``sensor_ray`` apply it;
+        ``world_angles``/``device_angles`` are the angles in the head's own frame (equal to the
+        world angles when the axis is vertical, the default).
     """
 
     mount_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -283,6 +289,16 @@ class HeadKinematics:
     pan_sign: int = 1
     tilt_zero_rad: float = 0.0
     camera_roll_rad: float = 0.0
+    pan_axis_tilt_rad: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def axis_rotation(self) -> NDArray[np.float64]:
+        """Head-to-world rotation of the tilted pan axis (identity when the axis is vertical)."""
+        ax, ay = (float(v) for v in self.pan_axis_tilt_rad)
+        cx, sx, cy, sy = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay)
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]])
+        ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
+        return ry @ rx
 
     def world_angles(self, pan_device: float, tilt_device: float) -> tuple[float, float]:
         """Device-reported pan/tilt (radians) to world pan/tilt (radians)."""
@@ -304,6 +320,8 @@ class HeadKinematics:
         """World-to-camera pose of the camera for a CNC position and device angles (radians)."""
         pan, tilt = self.world_angles(pan_device, tilt_device)
         R = rotation_from_boresight(pan, tilt, self.camera_roll_rad)
+        if any(self.pan_axis_tilt_rad):
+            R = R @ self.axis_rotation.T
         centre = self.gimbal_centre(cnc_position) + self.optic_offset_m * R[2]
         return CameraPose.look_from(centre, R)
 
@@ -312,6 +330,8 @@ class HeadKinematics:
         """Aperture position (metres) and unit viewing direction of the fluorescence sensor."""
         pan, tilt = self.world_angles(pan_device, tilt_device)
         u = boresight(pan, tilt)
+        if any(self.pan_axis_tilt_rad):
+            u = self.axis_rotation @ u
         return self.gimbal_centre(cnc_position) - self.optic_offset_m * u, -u
 
 

@@ -59,12 +59,14 @@ def _ready(topic: str, registry: str, json_: bool):
 def registry(
     host: HostOption = "127.0.0.1",
     port: Annotated[int, typer.Option("--port", help="TCP port (librcom: 10101); 0 picks a free one.")] = 10101,
+    discovery: Annotated[bool, typer.Option("--discovery", help="Also answer librcom's UDP discovery broadcast "
+                                            "(who-has-the-registry-ip) on the same port number.")] = False,
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Run the RCOM registry (topic -> address) until interrupted."""
     from leafprobe.rcom import RegistryServer
 
-    server = RegistryServer(host=host, port=port)
+    server = RegistryServer(host=host, port=port, discovery=discovery)
     with _stop_on_signals() as stop:
         try:
             address = server.start()

@@ -55,3 +55,16 @@ class LineBuffer:
 
     def __bool__(self) -> bool:
         return bool(self._buf)
+
+
+def close_in_background(port: serial.SerialBase) -> None:
+    """Close a broken port without waiting for it (pyserial's socket close sleeps 0.3 s)."""
+    import threading
+
+    def close() -> None:
+        try:
+            port.close()
+        except (OSError, serial.SerialException):
+            pass
+
+    threading.Thread(target=close, name="close-broken-port", daemon=True).start()

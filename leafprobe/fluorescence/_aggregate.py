@@ -4,9 +4,11 @@ Per leaf (several locations, 5 by default): for each parameter the mean, standar
 (ddof = 1), coefficient of variation (std/|mean|), min, max, n and the values. Per plant: the
 distribution of the stress ratio over all measurements, its heterogeneity (between-leaf CV of the
 leaf means, mean within-leaf CV, and the share of variance between leaves), and the leaves that
-stand out: a leaf whose mean stress ratio lies more than ``outlier_z`` robust standard deviations
-from the median of the *other* leaves' means (robust sd = 1.4826·MAD, floored by the pooled
-within-leaf sd/√n so that identical leaves do not make a zero denominator).
+stand out: with at least 3 leaves, a leaf whose mean stress ratio lies more than ``outlier_z``
+robust standard deviations from the median of the leaf means (robust sd = 1.4826·MAD of the leaf
+means, floored by the pooled within-leaf sd/√n so that identical leaves do not make a zero
+denominator). A plant split into two equal groups has no outliers: its heterogeneity shows in
+``between_leaf_cv`` and ``between_leaf_fraction``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import numpy as np
 
 __all__ = ["aggregate_leaves", "aggregate_plant", "summary_stats", "PLANT_PARAMETERS"]
 
+#: Flags that mean a trace did not measure a leaf (e.g. the sensor faced a stem or nothing): such
+#: measurements are counted (``n_rejected``) but left out of the leaf's statistics.
+REJECT_FLAGS = frozenset({"low_signal"})
 #: Parameters summarised at plant level besides the stress ratio.
 PLANT_PARAMETERS = ("fv_fm", "phi_psii", "npq", "lc_alpha", "lc_pmax")
 
@@ -55,8 +60,9 @@ def aggregate_leaves(measurements: list[dict]) -> list[dict]:
     Returns
     -------
     list of dict
-        Sorted by leaf id: ``leaf_id``, ``n`` (analysed), ``n_failed``, ``locations``,
-        ``parameters`` {name: stats + ``values``}, ``flags`` {flag: count}.
+        Sorted by leaf id: ``leaf_id``, ``n`` (analysed and kept), ``n_failed``, ``n_rejected``
+        (analysed but flagged with one of :data:`REJECT_FLAGS`, left out of the statistics),
+        ``locations``, ``parameters`` {name: stats + ``values``}, ``flags`` {flag: count}.
     """
     by_leaf: dict[Any, list[dict]] = {}
     for m in measurements:
@@ -64,7 +70,8 @@ def aggregate_leaves(measurements: list[dict]) -> list[dict]:
     out = []
     for leaf_id in sorted(by_leaf, key=lambda x: (isinstance(x, str), x)):
         ms = by_leaf[leaf_id]
-        ok = [m for m in ms if not m.get("error")]
+        analysed = [m for m in ms if not m.get("error")]
+        ok = [m for m in analysed if not REJECT_FLAGS.intersection(m.get("flags", []))]
         names: list[str] = []
         for m in ok:
             names += [k for k in m["parameters"] if k not in names]
@@ -81,7 +88,8 @@ def aggregate_leaves(measurements: list[dict]) -> list[dict]:
         out.append({
             "leaf_id": leaf_id,
             "n": len(ok),
-            "n_failed": len(ms) - len(ok),
+            "n_failed": len(ms) - len(analysed),
+            "n_rejected": len(analysed) - len(ok),
             "locations": [m.get("location_index") for m in ms],
             "parameters": params,
             "flags": flags,
@@ -137,10 +145,9 @@ def aggregate_plant(leaves: list[dict], *, outlier_z: float = 2.5, parameter: st
         if within_cv:
             het["within_leaf_cv"] = float(np.mean(within_cv))
         if m.size >= 3:
+            med = float(np.median(m))
+            mad = 1.4826 * float(np.median(np.abs(m - med)))
             for i, leaf_id in enumerate(ids):
-                others = np.delete(m, i)
-                med = float(np.median(others))
-                mad = 1.4826 * float(np.median(np.abs(others - med)))
                 floor = math.sqrt(pooled_within / ns[i]) if math.isfinite(pooled_within) else 0.0
                 sd = max(mad, floor, 1e-12)
                 z = (m[i] - med) / sd

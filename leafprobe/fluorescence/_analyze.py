@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from leafprobe.errors import FilesetMissingError, InputDataError, LeafprobeError, ProtocolError, TraceError
+from leafprobe.errors import FilesetMissingError, InputDataError, ProtocolError, TraceError
 from leafprobe.fluorescence import _parameters as P
 from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant
 from leafprobe.fluorescence._flags import PLAUSIBLE, check_trace, rise_over
@@ -43,26 +43,6 @@ MEASUREMENT_FILE_RE = re.compile(r"^leaf(?P<leaf>[A-Za-z0-9\-]+)_loc(?P<loc>\d+)
 #: Schema tag of ``analysis.json``.
 ANALYSIS_SCHEMA = "leafprobe.analysis/1"
 
-#: Windows each parameter depends on (a parameter is None when one of them is unusable).
-_DEPENDS: dict[str, tuple[str, ...]] = {
-    "fo": ("fo",),
-    "fm": ("fm",),
-    "fv_fm": ("fo", "fm"),
-    "fs": ("fs",),
-    "fm_prime": ("fm_prime",),
-    "phi_psii": ("fs", "fm_prime"),
-    "retr": ("fs", "fm_prime"),
-    "npq": ("fm", "fm_prime"),
-    "fo_prime": ("fo", "fm", "fm_prime"),
-    "fvp_fmp": ("fo", "fm", "fm_prime"),
-    "npq_t": ("fo", "fm", "fm_prime"),
-    "qp": ("fo", "fm", "fs", "fm_prime"),
-    "ql": ("fo", "fm", "fs", "fm_prime"),
-    "stress_ratio": ("fo", "fm", "f_post1"),
-    "f_post1": ("f_post1",),
-    "f_dark": ("f_dark",),
-}
-
 
 @dataclass
 class TraceAnalysis:
@@ -74,9 +54,11 @@ class TraceAnalysis:
         Protocol name.
     parameters : dict of str to float or None
         Parameters the protocol defines (names ``fo``, ``fm``, ``fv_fm``, ``fs``, ``fm_prime``,
-        ``phi_psii``, ``npq``, ``fo_prime``, ``fvp_fmp``, ``npq_t``, ``qp``, ``ql``, ``retr``,
-        ``stress_ratio``, ``f_post1``, ``f_dark``, ``lc_alpha``, ``lc_pmax``, ``lc_ik``,
-        ``lc_beta``); ``None`` where a window is unusable (see ``flags``). F values in counts.
+        ``phi_psii``, ``npq``, ``fo_prime``, ``fvp_fmp``, ``npq_t``, ``qp``, ``ql``, ``qn``,
+        ``phi_no``, ``phi_npq``, ``retr``,
+        ``stress_ratio``, ``f_post1``, ``f_dark``; light curve: Platt ``lc_alpha``,
+        ``lc_pmax``, ``lc_ik``, ``lc_beta`` and Eilers-Peeters ``lc_ep_alpha``, ``lc_ep_pmax``,
+        ``lc_ep_ik``); ``None`` where a window is unusable (see ``flags``). F values in counts.
     windows : dict of str to dict
         Each window's phase, time span (s), number of samples, statistic and value.
     flags : list of str
@@ -230,9 +212,12 @@ def analyze_trace(trace: Trace, protocol: FluorescenceProtocol | str | None = No
             par["fo_prime"] = fop
             par["fvp_fmp"] = P.fvp_fmp(fop, g("fm_prime"))
             par["npq_t"] = P.npq_t(g("fm_prime"), fop)
+            par["qn"] = P.qn(g("fo"), g("fm"), fop, g("fm_prime"))
             if "fs" in wins:
                 par["qp"] = P.qp(g("fs"), g("fm_prime"), fop)
                 par["ql"] = P.ql(g("fs"), g("fm_prime"), fop)
+                par["phi_no"] = P.phi_no(g("fo"), g("fm"), g("fs"), fop, g("fm_prime"))
+                par["phi_npq"] = P.phi_npq(g("fo"), g("fm"), g("fs"), fop, g("fm_prime"))
     if all(k in wins for k in ("fo", "fm", "f_post1")):
         par["stress_ratio"] = stress_ratio(g("fo"), g("fm"), g("f_post1"))
     for name, (lo, hi) in PLAUSIBLE.items():
@@ -249,11 +234,11 @@ def analyze_trace(trace: Trace, protocol: FluorescenceProtocol | str | None = No
         light_curve, fits = _light_curve(trace, proto, phases, pulses, g("fo"), clipped_mask, flags,
                                          light_curve_models)
         pl = fits.get("platt")
-        if pl is not None:
-            parameters.update(lc_alpha=_clean(pl.alpha), lc_pmax=_clean(pl.pmax), lc_ik=_clean(pl.ik),
-                              lc_beta=_clean(pl.beta))
-        else:
-            parameters.update(lc_alpha=None, lc_pmax=None, lc_ik=None, lc_beta=None)
+        parameters.update(lc_alpha=_clean(pl.alpha) if pl else None, lc_pmax=_clean(pl.pmax) if pl else None,
+                          lc_ik=_clean(pl.ik) if pl else None, lc_beta=_clean(pl.beta) if pl else None)
+        ep = fits.get("eilers-peeters")
+        parameters.update(lc_ep_alpha=_clean(ep.alpha) if ep else None, lc_ep_pmax=_clean(ep.pmax) if ep else None,
+                          lc_ep_ik=_clean(ep.ik) if ep else None)
     return TraceAnalysis(
         protocol=proto.name,
         parameters=parameters,
@@ -349,6 +334,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         )
     override = load_protocol(params.protocol) if params.protocol else None
     measurements: list[dict] = []
+    traces: list[tuple[Trace, FluorescenceProtocol] | None] = []
     for n, fi in enumerate(files, 1):
         md = fi.get_metadata() or {}
         m = MEASUREMENT_FILE_RE.match(fi.id)
@@ -374,12 +360,15 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
                          windows=res.windows, error=None)
             if res.light_curve is not None:
                 entry["light_curve"] = res.light_curve
+            traces.append((trace, proto))
         except (TraceError, ProtocolError) as err:
             logger.warning("%s: %s", fi.filename, err)
             entry.update(protocol=md.get("protocol"), parameters={}, flags=["error"], windows={}, error=str(err))
+            traces.append(None)
         measurements.append(entry)
         if progress is not None:
             progress(n, len(files))
+    dictionary = _dictionary_codes(measurements, traces, params.dictionary_atoms)
     leaves = aggregate_leaves(measurements)
     plant = aggregate_plant(leaves, outlier_z=params.outlier_z)
     doc = {
@@ -389,6 +378,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         "measurements": measurements,
         "leaves": leaves,
         "plant": plant,
+        "dictionary": dictionary,
     }
     with scan.write_fileset(ANALYSIS, metadata={"schema": ANALYSIS_SCHEMA, "params": params.model_dump(mode="json")}) as w:
         w.write_raw("analysis", json.dumps(doc, indent=1, allow_nan=False).encode("utf-8"), "json")
@@ -400,6 +390,33 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
                     "stress_ratio": lf["parameters"].get("stress_ratio", {}).get("mean")} for lf in leaves],
         "plant": plant,
     }
+
+
+def _dictionary_codes(measurements: list[dict], traces: list, n_atoms: int) -> dict | None:
+    """Learn a trace dictionary on the scan's traces of its most common protocol and store each
+    trace's codes under ``codes``; None when disabled or with fewer than 2·n_atoms traces."""
+    from leafprobe.fluorescence._dictionary import fit_trace_dictionary
+
+    if n_atoms <= 0:
+        return None
+    by_proto: dict[str, list[int]] = {}
+    for i, item in enumerate(traces):
+        if item is not None and "clipped" not in measurements[i]["flags"]:
+            by_proto.setdefault(item[1].name, []).append(i)
+    if not by_proto:
+        return None
+    name, idx = max(by_proto.items(), key=lambda kv: len(kv[1]))
+    if len(idx) < 2 * n_atoms:
+        return None
+    proto = traces[idx[0]][1]
+    try:
+        model, codes = fit_trace_dictionary([traces[i][0] for i in idx], proto, n_atoms=n_atoms)
+    except InputDataError as err:
+        logger.warning("dictionary learning skipped: %s", err)
+        return None
+    for i, c in zip(idx, codes):
+        measurements[i]["codes"] = [round(float(v), 6) for v in c]
+    return {"protocol": name, "n_traces": len(idx), "model": model.to_dict()}
 
 
 def _int_or_str(s: str) -> int | str:

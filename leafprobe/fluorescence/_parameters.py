@@ -14,6 +14,9 @@ name           formula                                source
 ``qp``         (Fm' - Fs)/(Fm' - Fo')                 Schreiber et al. 1986
 ``ql``         qP·Fo'/Fs                              Kramer et al. 2004
 ``fo_prime``   Fo/(Fv/Fm + Fo/Fm')  (calculated)      Oxborough & Baker 1997
+``qn``         1 - (Fm' - Fo')/(Fm - Fo)              Schreiber et al. 1986
+``phi_no``     1/(NPQ + 1 + qL·(Fm/Fo - 1))           Kramer et al. 2004 eq. 52
+``phi_npq``    1 - ΦPSII - ΦNO                        Kramer et al. 2004 eq. 53
 ``retr``       ΦPSII·PAR                              Ralph & Gademann 2005
 =============  =====================================  =================================
 
@@ -41,7 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.errors import TraceError
-from leafprobe.fluorescence._protocols import FluorescenceProtocol, Window
+from leafprobe.fluorescence._protocols import DEFAULT_TICK_FACTOR, FluorescenceProtocol, Window
 from leafprobe.fluorescence._trace import Trace
 
 logger = logging.getLogger(__name__)
@@ -55,6 +58,9 @@ __all__ = [
     "qp",
     "ql",
     "fo_prime_calculated",
+    "qn",
+    "phi_no",
+    "phi_npq",
     "default_windows",
     "phase_indices",
     "WindowValue",
@@ -163,6 +169,28 @@ def fo_prime_calculated(fo: ArrayLike, fm: ArrayLike, fm_prime: ArrayLike) -> ND
     return _ratio(fo, np.add(fv_fm(fo, fm), _ratio(fo, fm_prime)))
 
 
+def qn(fo: ArrayLike, fm: ArrayLike, fo_prime: ArrayLike, fm_prime: ArrayLike) -> NDArray[np.float64] | float:
+    """Non-photochemical quenching coefficient 1 - (Fm' - Fo')/(Fm - Fo); NaN unless Fm > Fo."""
+    return 1.0 - _ratio(np.subtract(fm_prime, fo_prime), np.subtract(fm, fo))
+
+
+def phi_no(fo: ArrayLike, fm: ArrayLike, fs: ArrayLike, fo_prime: ArrayLike, fm_prime: ArrayLike) -> NDArray[np.float64] | float:
+    """Quantum yield of non-regulated energy loss 1/(NPQ + 1 + qL·(Fm/Fo - 1)).
+
+    References
+    ----------
+    Kramer DM et al. (2004) Photosynth Res 79:209-218, eq. 52.
+    """
+    den = np.add(np.add(npq(fm, fm_prime), 1.0), np.multiply(ql(fs, fm_prime, fo_prime), np.subtract(_ratio(fm, fo), 1.0)))
+    return _ratio(1.0, den)
+
+
+def phi_npq(fo: ArrayLike, fm: ArrayLike, fs: ArrayLike, fo_prime: ArrayLike, fm_prime: ArrayLike) -> NDArray[np.float64] | float:
+    """Quantum yield of regulated non-photochemical loss 1 - ΦPSII - ΦNO (Kramer et al. 2004
+    eq. 53), so that ΦPSII + ΦNPQ + ΦNO = 1."""
+    return np.subtract(np.subtract(1.0, phi_psii(fs, fm_prime)), phi_no(fo, fm, fs, fo_prime, fm_prime))
+
+
 # ------------------------------------------------------------------------------------ windows
 def default_windows(protocol: FluorescenceProtocol) -> dict[str, Window]:
     """The default analysis windows of a protocol, with the protocol's overrides applied.
@@ -208,8 +236,10 @@ def default_windows(protocol: FluorescenceProtocol) -> dict[str, Window]:
 def phase_indices(trace: Trace, protocol: FluorescenceProtocol) -> list[NDArray[np.int64]]:
     """Sample indices of each protocol phase.
 
-    Uses ``trace.phase`` when present (device traces), else the protocol's nominal durations
-    applied to ``trace.time_s`` (relative to the first sample).
+    Uses ``trace.phase`` when present (device traces); else, when the trace holds exactly the
+    protocol's number of device samples (:meth:`FluorescenceProtocol.points` with the trace's
+    ``tick_factor``, default 0.854), the phases follow the sample counts; else the protocol's
+    nominal durations are applied to ``trace.time_s`` (relative to the first sample).
 
     Raises
     ------
@@ -225,10 +255,15 @@ def phase_indices(trace: Trace, protocol: FluorescenceProtocol) -> list[NDArray[
                 f"has {n_ph} phases; give the protocol the trace was recorded with"
             )
     else:
-        bounds = protocol.phase_bounds_s()
-        rel = trace.time_s - trace.time_s[0]
-        ph = np.searchsorted(bounds, rel + 1e-9, side="right") - 1
-        ph = np.clip(ph, 0, n_ph - 1)
+        tick = float(trace.metadata.get("tick_factor", DEFAULT_TICK_FACTOR))
+        counts = protocol.points(tick)
+        if sum(counts) == len(trace):  # a complete device trace: phases by sample count
+            ph = np.repeat(np.arange(n_ph), counts)
+        else:
+            bounds = protocol.phase_bounds_s()
+            rel = trace.time_s - trace.time_s[0]
+            ph = np.searchsorted(bounds, rel + 1e-9, side="right") - 1
+            ph = np.clip(ph, 0, n_ph - 1)
     return [np.flatnonzero(ph == k) for k in range(n_ph)]
 
 

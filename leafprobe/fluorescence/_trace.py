@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from leafprobe.errors import TraceError
 from leafprobe.fluorescence._protocols import DEFAULT_TICK_FACTOR, FluorescenceProtocol

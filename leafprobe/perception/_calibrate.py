@@ -4,7 +4,7 @@ The real scanners report ``approximate_pose`` = CNC position and device pan/tilt
 looks down at a fixed angle while the gimbal reports tilt 0, pan zero is not world +x, and the
 lens has its own focal length and distortion. :func:`fit_kinematics` fits the parameters of
 :class:`~leafprobe.geometry.HeadKinematics` (pan zero and sign, fixed tilt, camera roll, mount
-offset) so that ``HeadKinematics.camera_pose(approximate_pose)`` reproduces the COLMAP cameras
+offset, tilt of the pan axis) so that ``HeadKinematics.camera_pose(approximate_pose)`` reproduces the COLMAP cameras
 aligned onto the CNC frame (robust non-linear least squares); :func:`calibrate` runs COLMAP on a
 scan and the fit, and :func:`rig_toml` writes the result as a rig configuration that
 ``load_config`` reads, so that ``--poses robot`` on another scan of the same rig gives cameras close
@@ -110,11 +110,19 @@ def _rotations(pan: NDArray, tilt: NDArray, roll: float) -> NDArray:
     return np.stack([c * right + s * down, -s * right + c * down, u], axis=1)
 
 
+def _axis_rotation(ax: float, ay: float) -> NDArray:
+    return HeadKinematics(pan_axis_tilt_rad=(float(ax), float(ay))).axis_rotation
+
+
 def _model_poses(params: NDArray, pan_sign: int, optic_offset_m: float, cnc: NDArray,
                  pan_dev: NDArray, tilt_dev: NDArray) -> tuple[NDArray, NDArray]:
+    """Rotations and centres of the model; ``params`` = pan zero, tilt zero, roll (rad), mount
+    offset (3, m), pan axis tilt about x and y (rad)."""
     pan_zero, tilt_zero, roll = params[:3]
     mount = params[3:6]
     R = _rotations(pan_zero + pan_sign * pan_dev, tilt_zero + tilt_dev, float(roll))
+    if params[6] or params[7]:
+        R = R @ _axis_rotation(params[6], params[7]).T
     C = cnc + mount + optic_offset_m * R[:, 2, :]
     return R, C
 
@@ -125,7 +133,7 @@ def _circular_mean(a: NDArray) -> tuple[float, float]:
 
 
 def fit_kinematics(approximate_poses: ArrayLike, cameras: Sequence[CameraPose | None], *,
-                   optic_offset_m: float = 0.025, fit_mount_offset: bool = True,
+                   optic_offset_m: float = 0.025, fit_mount_offset: bool = True, fit_axis_tilt: bool = True,
                    angle_scale_rad: float = 1e-3, position_scale_m: float = 1e-3) -> KinematicsFit:
     """Fit the head kinematics to observed (e.g. COLMAP) cameras by robust least squares.
 
@@ -140,6 +148,9 @@ def fit_kinematics(approximate_poses: ArrayLike, cameras: Sequence[CameraPose | 
         cannot tell it from the scale).
     fit_mount_offset : bool
         Fit the mount offset (else it stays zero).
+    fit_axis_tilt : bool
+        Fit the tilt of the pan axis (``pan_axis_tilt_rad``; else it stays zero). On the
+        Plant3DImager scans it is ~2-3 degrees and leaves 2.7 degree residuals when ignored.
     angle_scale_rad, position_scale_m : float
         Residual scales (1 unit of the robust loss): an angle error of ``angle_scale_rad`` weighs
         as much as a centre error of ``position_scale_m``.
@@ -147,8 +158,8 @@ def fit_kinematics(approximate_poses: ArrayLike, cameras: Sequence[CameraPose | 
     Returns
     -------
     KinematicsFit
-        Pan zero and sign, fixed tilt (``tilt_zero_rad``), camera roll and mount offset; the pan
-        sign is chosen as the one that fits better.
+        Pan zero and sign, fixed tilt (``tilt_zero_rad``), camera roll, mount offset and pan axis
+        tilt; the pan sign is chosen as the one that fits better.
 
     Raises
     ------
@@ -181,23 +192,27 @@ def fit_kinematics(approximate_poses: ArrayLike, cameras: Sequence[CameraPose | 
         R0 = _rotations(pan_zero + sign * pan_dev, tilt_zero + tilt_dev, 0.0)
         roll, _ = _circular_mean(np.arctan2(np.einsum("ij,ij->i", R_obs[:, 0], R0[:, 1]),
                                             np.einsum("ij,ij->i", R_obs[:, 0], R0[:, 0])))
-        x0 = np.array([pan_zero, tilt_zero, roll, 0.0, 0.0, 0.0])
+        x0 = np.array([pan_zero, tilt_zero, roll, 0.0, 0.0, 0.0, 0.0, 0.0])
+        free = np.array([True, True, True, fit_mount_offset, fit_mount_offset, fit_mount_offset,
+                         fit_axis_tilt, fit_axis_tilt])
         if fit_mount_offset:
             _, C0 = _model_poses(x0, sign, optic_offset_m, cnc, pan_dev, tilt_dev)
             x0[3:6] = np.median(C_obs - C0, axis=0)
-        n_free = 6 if fit_mount_offset else 3
 
-        def residuals(x: NDArray, sign: int = sign) -> NDArray:
-            full = np.concatenate([x, np.zeros(6 - len(x))]) if len(x) < 6 else x
+        def residuals(xf: NDArray, sign: int = sign, x0: NDArray = x0, free: NDArray = free) -> NDArray:
+            full = x0.copy()
+            full[free] = xf
             R, C = _model_poses(full, sign, optic_offset_m, cnc, pan_dev, tilt_dev)
             ra = _rotvec_residuals(R_obs, R) / angle_scale_rad
             rp = (C - C_obs) / position_scale_m
             return np.concatenate([ra.ravel(), rp.ravel()])
 
-        sol = least_squares(residuals, x0[:n_free], loss="soft_l1", f_scale=3.0, x_scale="jac")
+        sol = least_squares(residuals, x0[free], loss="soft_l1", f_scale=3.0, x_scale="jac")
         logger.debug("pan sign %+d: cost %.4g (initial pan spread %.3g)", sign, sol.cost, spread)
         if best is None or sol.cost < best[0]:
-            best = (sol.cost, sign, np.concatenate([sol.x, np.zeros(6 - n_free)]))
+            x = x0.copy()
+            x[free] = sol.x
+            best = (sol.cost, sign, x)
     _, sign, x = best
     kin = HeadKinematics(
         mount_offset_m=tuple(float(v) for v in x[3:6]),
@@ -206,6 +221,7 @@ def fit_kinematics(approximate_poses: ArrayLike, cameras: Sequence[CameraPose | 
         pan_sign=int(sign),
         tilt_zero_rad=float(x[1]),
         camera_roll_rad=float(wrap_angle(x[2])),
+        pan_axis_tilt_rad=(float(x[6]), float(x[7])),
     )
     model = robot_cameras(p[idx], kin)
     d, a = pose_differences(model, [cameras[i] for i in idx])
@@ -278,9 +294,11 @@ def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residua
               progress: Callable[[int, int], None] | None = None, **colmap_options) -> CalibrationResult:
     """Estimate the rig's head kinematics and camera from a COLMAP reconstruction of a scan.
 
-    COLMAP runs once with the priors of ``rig.kinematics``; then, ``iterations`` times, the model
-    is re-aligned onto the camera centres of the current kinematics and the kinematics re-fitted
-    (the prior centres move with the fitted angles, through the optic offset).
+    COLMAP runs once with the priors of ``rig.kinematics``; its model is aligned onto the CNC
+    positions (ROMI's convention: this fixes the frame, so the fitted mount offset is the offset of
+    the gimbal centre from the camera ring), the kinematics fitted; then, ``iterations`` times, the
+    model is re-aligned onto the camera centres of the fitted kinematics (the frame ``--poses
+    colmap`` uses) and the kinematics re-fitted.
 
     Parameters
     ----------
@@ -309,8 +327,11 @@ def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residua
     res = colmap_cameras(paths, priors, rig.intrinsics.to_intrinsics(), max_residual_m=max_residual_m,
                          camera_model=camera_model, workdir=workdir, reuse=reuse, progress=progress,
                          **colmap_options)
-    poses: list[CameraPose | None] = list(res.poses)
-    keep = res.used.copy()
+    # Fix the gauge first (ROMI's convention): camera centres onto the CNC positions (plus the
+    # configured mount offset); the mount offset fitted next is relative to that.
+    cnc = approx[:, :3] / 1000.0 + np.asarray(rig.kinematics.mount_offset_m)
+    _, _, _, poses, residuals = align_poses(res.poses, cnc, inlier_m=max_residual_m)
+    keep = res.registered & (np.nan_to_num(residuals, nan=np.inf) <= max_residual_m)
     fit = None
     for _ in range(max(1, iterations)):
         fit = fit_kinematics(approx, [p if k else None for p, k in zip(poses, keep)],
@@ -328,6 +349,7 @@ def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residua
         pan_sign=k.pan_sign,
         tilt_zero_deg=round(math.degrees(k.tilt_zero_rad), 5),
         camera_roll_deg=round(math.degrees(k.camera_roll_rad), 5),
+        pan_axis_tilt_deg=tuple(round(math.degrees(v), 5) for v in k.pan_axis_tilt_rad),
     )
     ci: CameraIntrinsics = res.intrinsics
     intr_cfg = IntrinsicsConfig(width=ci.width, height=ci.height, fx=ci.fx, fy=ci.fy, cx=ci.cx, cy=ci.cy,

@@ -6,7 +6,8 @@
    area worth finding (a carved leaf shows both faces: about ``2 * area / cell^2`` samples) and
    ``cluster_selection_epsilon`` of a few cells, so one leaf is not cut at density ripples.
 3. Noise samples join the nearest cluster within ``reassign_m``; every input point takes the
-   label of its nearest sample.
+   label of its nearest sample; a cluster smaller than a leaf of ``min_leaf_area_m2`` joins the
+   cluster it touches most.
 4. **Merge** (union-find) two clusters that touch and whose trimmed-plane normals differ by at
    most ``merge_angle_deg`` (15°, as the Plant3DImager reference), or whose centroids are within
    ``merge_distance_m`` (15 mm) at that angle and still touch, when the union is still flat.
@@ -108,7 +109,8 @@ def _relabel(labels: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 def _merge(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
-           merge_distance_m: float, merge_angle_deg: float, max_flatness: float) -> NDArray[np.int64]:
+           merge_distance_m: float, merge_angle_deg: float, max_flatness: float,
+           absorb_samples: int = 0) -> NDArray[np.int64]:
     n_cl = labels.max() + 1
     if n_cl < 2:
         return labels
@@ -143,6 +145,17 @@ def _merge(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: floa
         union = np.concatenate([members[k] for k in range(n_cl) if uf.find(k) in (ri, rj)])
         if _flatness(p[union]) <= max_flatness:
             uf.union(ri, rj)
+    # fragments smaller than a leaf join the cluster they touch most
+    if absorb_samples > 0:
+        best: dict[int, tuple[int, int]] = {}
+        for key, cnt in zip(keys, counts):
+            i, j = divmod(int(key), n_cl)
+            for small, other in ((i, j), (j, i)):
+                if len(members[small]) < absorb_samples and len(members[other]) >= absorb_samples:
+                    if cnt > best.get(small, (0, -1))[0]:
+                        best[small] = (int(cnt), other)
+        for small, (_, other) in best.items():
+            uf.union(small, other)
     roots = np.array([uf.find(c) for c in range(n_cl)])
     return _relabel(np.where(labels >= 0, roots[np.maximum(labels, 0)], -1))
 
@@ -238,7 +251,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         d, j = t.query(q[noise], k=1)
         lab[noise] = np.where(d <= reassign_m, lab[~noise][j], -1)
     lab = _merge(q, lab, contact_m=1.75 * cell, merge_distance_m=merge_distance_m,
-                 merge_angle_deg=merge_angle_deg, max_flatness=max_flatness)
+                 merge_angle_deg=merge_angle_deg, max_flatness=max_flatness,
+                 absorb_samples=2 * min_cluster)
     lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
     # every point takes the label of its nearest sample
     t = cKDTree(q)

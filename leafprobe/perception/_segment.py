@@ -168,8 +168,11 @@ def segment_points(points: ArrayLike, *, voxel_m: float | None = None,
             min_area_m2=params.min_probe_area_cm2 * 1e-4,
             max_thickness_ratio=params.max_thickness_ratio, max_curl_ratio=params.max_curl_ratio,
         )
-        for leaf in leaves:
-            instance[full == leaf.pop("instance")] = leaf["id"]
+        # instances below the smallest leaf area are fragments, not leaves
+        leaves = [leaf for leaf in leaves if leaf["area_m2"] >= params.min_leaf_area_cm2 * 1e-4]
+        for i, leaf in enumerate(leaves):
+            leaf["id"] = i
+            instance[full == leaf.pop("instance")] = i
         # leaf points of dropped instances become "other"
         label[(label == 1) & (instance < 0)] = 0
         timings["targets"] = time.perf_counter() - t0

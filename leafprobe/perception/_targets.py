@@ -11,7 +11,8 @@ For each leaf instance (metres, world frame, z up):
   ``area_m2`` is its area (one face).
 * **centroid_m**: among footprint cells at least ``interior`` of the deepest cell's distance from
   the footprint edge (away from the margin and from the cut petiole), the cell nearest to the
-  footprint's area centroid. Its height: the hull meets the true sheet at the leaf margin, a
+  footprint's area centroid, moved ``petiole_shift`` of the leaf length away from the petiole
+  when the petiole joins at the blade's edge (leaf points next to non-leaf points). Its height: the hull meets the true sheet at the leaf margin, a
   filled concave side (the cup of a cupped leaf) carves flat while the convex side follows the
   sheet, and the carving cones of a flat leaf are symmetric; so the sheet lies at ``upper +
   lower - margin`` (shell heights near the cell and the plane through the margin band), clipped
@@ -92,7 +93,8 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
                 min_area_m2: float = 4.0e-4, interior: float = 0.6,
                 max_thickness_ratio: float = 0.3, max_curl_ratio: float = 0.25,
                 vertical_nz: float = 0.25, trim: float = 0.15, shell_correction: bool = True,
-                quadric_normal: bool = True) -> dict:
+                quadric_normal: bool = True, junction: ArrayLike | None = None,
+                petiole_shift: float = 0.03) -> dict:
     """Target of one leaf (see the module docstring).
 
     Parameters
@@ -105,6 +107,13 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
         Footprint raster cell, metres (about the point spacing).
     min_area_m2, interior, max_thickness_ratio, max_curl_ratio, vertical_nz, trim : float
         See the module docstring.
+    shell_correction, quadric_normal : bool
+        See the module docstring.
+    junction : (M, 3) array_like, optional
+        Leaf points next to non-leaf points (where the petiole joins), metres.
+    petiole_shift : float
+        When the junction lies at the blade's edge, the target moves this fraction of the leaf
+        length (4 sigma) away from it.
 
     Returns
     -------
@@ -137,7 +146,16 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
     cells = np.argwhere(grid)
     area_centroid = cells.mean(axis=0)
     deep = cells[edt[grid] >= interior * edt.max()]
-    best = deep[np.argmin(np.sum((deep - area_centroid) ** 2, axis=1))]
+    goal = area_centroid
+    if junction is not None and len(junction) and petiole_shift > 0:
+        # move the target away from a petiole that joins at the blade's edge (not a peltate one)
+        ju = np.column_stack([(junction - c) @ e1, (junction - c) @ e2]).mean(axis=0)
+        jc = np.clip(np.floor((ju - lo) / cell_m).astype(int), 0, np.array(shape) - 1)
+        away = area_centroid - jc
+        if edt[jc[0], jc[1]] <= 0.3 * edt.max() and np.linalg.norm(away) > 0:
+            length_cells = 4.0 * np.sqrt(w[0]) / cell_m
+            goal = area_centroid + away / np.linalg.norm(away) * petiole_shift * length_cells
+    best = deep[np.argmin(np.sum((deep - goal) ** 2, axis=1))]
     uv_t = lo + (best + 0.5) * cell_m
     d2 = np.sum((uv - uv_t) ** 2, axis=1)
     radius = 2.0 * cell_m
@@ -229,11 +247,19 @@ def leaf_targets(points: ArrayLike, instances: ArrayLike, *, plant_axis_xy: Arra
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     inst = np.asarray(instances, dtype=np.int64)
     out = []
+    from scipy.spatial import cKDTree
+
+    other = p[inst < 0]
+    other_tree = cKDTree(other) if len(other) else None
     for k in np.unique(inst[inst >= 0]):
         m = inst == k
         if m.sum() < min_points:
             continue
-        t = leaf_target(p[m], plant_axis_xy=plant_axis_xy, cell_m=cell_m, **kwargs)
+        junction = None
+        if other_tree is not None:
+            d, _ = other_tree.query(p[m], k=1, distance_upper_bound=2.5 * cell_m)
+            junction = p[m][np.isfinite(d)]
+        t = leaf_target(p[m], plant_axis_xy=plant_axis_xy, cell_m=cell_m, junction=junction, **kwargs)
         t["instance"] = int(k)
         out.append(t)
     out.sort(key=lambda t: -t["area_m2"])

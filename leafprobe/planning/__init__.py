@@ -11,6 +11,25 @@ Reference point of the 9 cm photo distance: by default (``photo_reference = "len
 The sensor pose puts the gimbal centre ``sensor_gap_m + 25 mm`` (3 cm) out along the normal with
 the tilt flipped by +pi, so the aperture is 5 mm from the leaf and its axis along -n.
 
+Decisions on the open points of ``robotics.md`` §12:
+
+- 9 cm reference point: the lens by default (``photo_reference``), see above.
+- Approach points inside the keep-out: every leaf gets an entry point on the avoidance circle
+  (r_avoid, outside the keep-out inflated by the head radius) at some azimuth and height; the
+  ``approach`` legs from there to the photo pose and on to the sensor pose run inside the
+  cylinder and are checked against the occupancy instead (head sphere; capsule on the last leg).
+- Avoidance circle vs workspace: arc waypoints outside the workspace reject that variant and the
+  other arc (or more arc points) is tried; entry points outside the workspace are skipped; a
+  leaf left without any is reported ``no_approach``. ``avoid_radius_m`` must exceed
+  ``keepout_radius_m + head_radius_m`` (validated in the configuration).
+- Spline overshoot: every sampled waypoint and the straight move between consecutive waypoints
+  is re-checked (workspace, exact keep-out test, occupancy); on a violation PCHIP, then the
+  polyline, then other arcs are tried.
+- Sensor flip: tilt + pi (``sensor.tilt = photo.tilt + pi``, unwrapped).
+- Z travel: the workspace comes from the rig configuration; with a short z range the photo pose
+  may leave it, and the cone of alternative directions is tried before the leaf is reported
+  ``outside_workspace``.
+
 ==========================  ===============================================================
 name                        what
 ==========================  ===============================================================

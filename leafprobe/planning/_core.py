@@ -402,12 +402,15 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
     for k in seq:
         p = plans[k - 1]
         w = glob(prev_node, k)
+        if w is None and not (prev_node == 0 and home is None):
+            # no collision-free move from the previous entry (rare): skip this leaf, say so
+            unreachable.append({"leaf_id": p.leaf_id, "reason": "no_global_path",
+                                "message": f"leaf {p.leaf_id}: no collision-free move from the previous "
+                                "stop to its entry point"})
+            logger.warning("%s", unreachable[-1]["message"])
+            continue
         if w is not None and polyline_length(w) > 1e-9:
             segments.append(_segment("global", prev_leaf, p.leaf_id, w, "entry"))
-        elif w is None and prev_node != 0:
-            # no direct route between these two entries: go via home if possible (rare)
-            raise NoCollisionFreePathError(f"no collision-free move between the entries of leaves "
-                                           f"{prev_leaf} and {p.leaf_id}")
         segments.append(_segment("approach", p.leaf_id, p.leaf_id, p.approach, "photo"))
         segments.append(_segment("approach", p.leaf_id, p.leaf_id, p.final, "sensor"))
         segments.append(_segment("retreat", p.leaf_id, p.leaf_id, p.final[::-1], "photo"))

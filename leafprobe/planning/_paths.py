@@ -111,8 +111,8 @@ def sample_curve(controls: ArrayLike, n: int, *, kind: str = "cubic") -> NDArray
 
 
 def global_controls(a: ArrayLike, b: ArrayLike, keepout: KeepOut, *, avoid_radius_m: float,
-                    raise_m: float, z_max_m: float, arc: str = "short", n_arc: int = 2
-                    ) -> tuple[NDArray[np.float64], str]:
+                    raise_m: float, z_max_m: float, arc: str = "short", n_arc: int = 2,
+                    force_arc: bool = False) -> tuple[NDArray[np.float64], str]:
     """Control points of a global move from ``a`` to ``b`` (the published strategy).
 
     Parameters
@@ -131,6 +131,9 @@ def global_controls(a: ArrayLike, b: ArrayLike, keepout: KeepOut, *, avoid_radiu
         Which way around the plant when the straight line crosses it.
     n_arc : int
         Number of control points on the arc (the paper: 2, at 1/3 and 2/3).
+    force_arc : bool
+        Go round on the arc even if the straight line is clear (a fallback when the direct move
+        passes too close to a plant that reaches out of the keep-out).
 
     Returns
     -------
@@ -139,7 +142,7 @@ def global_controls(a: ArrayLike, b: ArrayLike, keepout: KeepOut, *, avoid_radiu
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    if not crosses_exact(a, b, keepout):
+    if not force_arc and not crosses_exact(a, b, keepout):
         mid = 0.5 * (a + b)
         mid[2] = min(mid[2] + raise_m, z_max_m)
         return np.stack([a, mid, b]), "direct"
@@ -202,12 +205,16 @@ def route(a: ArrayLike, b: ArrayLike, *, keepout: KeepOut, workspace: Workspace,
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     z_max = float(workspace.bounds[2, 1])
-    variants = [("short", 2)]
-    if crosses_exact(a, b, keepout):
-        variants += [("short", 4), ("long", 2), ("long", 4), ("short", 8), ("long", 8)]
-    for arc, n_arc in variants:
+    variants = [("short", 2, False)]
+    crossing = crosses_exact(a, b, keepout)
+    if not crossing:
+        variants += [("short", 2, True), ("short", 4, True), ("long", 4, True)]
+    else:
+        variants += [("short", 4, False), ("long", 2, False), ("long", 4, False), ("short", 8, False),
+                     ("long", 8, False)]
+    for arc, n_arc, force in variants:
         controls, kind = global_controls(a, b, keepout, avoid_radius_m=avoid_radius_m, raise_m=raise_m,
-                                         z_max_m=z_max, arc=arc, n_arc=n_arc)
+                                         z_max_m=z_max, arc=arc, n_arc=n_arc, force_arc=force)
         controls = dedupe(controls)
         for interp in ("cubic", "pchip", "linear"):
             w = sample_curve(controls, n_waypoints, kind=interp)

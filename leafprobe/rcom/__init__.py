@@ -8,7 +8,8 @@ codes, see :mod:`leafprobe.rcom._errors`), and binary frames for JPEG images.
 - :class:`RcomServer` + :class:`Method`: a method table served in a background thread.
 - :class:`RcomClient`: a synchronous client (its event loop runs in a thread) with per-call
   timeouts, by address or by topic through the registry.
-- :class:`RegistryServer`, :class:`RegistryClient`: the registry and its client.
+- :class:`RegistryServer`, :class:`RegistryClient`: the registry and its client;
+  :func:`discover_registry`: librcom's UDP discovery (``who-has-the-registry-ip``).
 - The two nodes of the robot (``leafprobe node cnc``, ``leafprobe node gimbal``) are built in
   :mod:`leafprobe.rcom.nodes`.
 """
@@ -24,7 +25,7 @@ from leafprobe.rcom._errors import (
     RcomTimeoutError,
     device_error_from,
 )
-from leafprobe.rcom._registry import DEFAULT_REGISTRY_PORT, RegistryClient, RegistryServer
+from leafprobe.rcom._registry import DEFAULT_REGISTRY_PORT, RegistryClient, RegistryServer, discover_registry
 from leafprobe.rcom._server import InvalidParams, Method, RcomServer
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "InvalidParams",
     "RegistryServer",
     "RegistryClient",
+    "discover_registry",
     "DEFAULT_REGISTRY_PORT",
     "RcomError",
     "RcomTimeoutError",

@@ -19,11 +19,13 @@ import threading
 from typing import Any
 
 from leafprobe.rcom._errors import (
+    INVALID_PARAMS,
     INVALID_RESPONSE,
     LINK_CLOSED,
     RECEIVE_TIMEOUT,
     RcomConnectionError,
     RcomError,
+    RcomInvalidParamsError,
     RcomTimeoutError,
     error_from_response,
 )
@@ -162,12 +164,23 @@ class RcomClient:
             try:
                 return self._loop.run(self._request(method, params, timeout, binary), timeout=timeout + 5)
             except RcomTimeoutError:
-                self._loop.run(self._drop(), timeout=5)
+                self._drop_quietly()
+                raise
+            except RcomError:  # an answer (error reply) or a link already dropped: the link is in sync
                 raise
             except TimeoutError:  # the loop itself did not answer
-                self._loop.run(self._drop(), timeout=5)
+                self._drop_quietly()
                 raise RcomTimeoutError(f"{method}: no answer from {self.name} within {timeout:.1f} s",
                                        code=RECEIVE_TIMEOUT, method=method) from None
+            except BaseException:  # interrupted mid-call (Ctrl-C): a late answer must not be mistaken
+                self._drop_quietly()
+                raise
+
+    def _drop_quietly(self) -> None:
+        try:
+            self._loop.run(self._drop(), timeout=5)
+        except Exception:  # noqa: BLE001 - the link is abandoned anyway
+            self._ws = None
 
     # ------------------------------------------------------------------ internals (loop thread)
     def _ensure_loop(self) -> None:
@@ -201,7 +214,11 @@ class RcomClient:
         msg: dict[str, Any] = {"id": rid, "method": method}
         if params is not None:
             msg["params"] = params
-        text = json.dumps(msg, separators=(",", ":"), allow_nan=False)
+        try:
+            text = json.dumps(msg, separators=(",", ":"), allow_nan=False)
+        except (TypeError, ValueError) as err:  # NaN, infinity, numpy scalars...: nothing is sent
+            raise RcomInvalidParamsError(f"{method}: parameters cannot be sent as JSON ({err})",
+                                         code=INVALID_PARAMS, method=method) from None
         for attempt in (0, 1):
             await self._open(max(0.1, deadline - loop.time()))
             try:

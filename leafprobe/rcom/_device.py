@@ -8,9 +8,16 @@ from typing import Any, Iterator
 from leafprobe.devices._base import DeviceBase
 from leafprobe.errors import DeviceNotConnectedError
 from leafprobe.rcom._client import RcomClient
-from leafprobe.rcom._errors import RcomError, device_error_from
+from leafprobe.rcom import _methods as M
+from leafprobe.rcom._errors import RcomConnectionError, RcomError, device_error_from
 
-__all__ = ["RcomDevice", "translate_errors"]
+__all__ = ["RcomDevice", "translate_errors", "IDEMPOTENT_METHODS"]
+
+#: Methods a backend may send again after the link dropped mid-call (reads only, §10).
+IDEMPOTENT_METHODS = frozenset({
+    M.CNC_GET_POSITION, M.CNC_GET_RANGE, M.CNC_GET_INFO, M.CNC_IS_HOMED, M.CNC_IS_IDLE,
+    M.GIMBAL_GET_POSITION, M.CAMERA_GET_INFO, M.FLUO_IDENTIFY, M.FLUO_GET_STATUS,
+})
 
 
 @contextlib.contextmanager
@@ -72,7 +79,15 @@ class RcomDevice(DeviceBase):
         if self._client is None:
             raise DeviceNotConnectedError(f"{self.name}: not connected; call connect() first")
         with translate_errors():
-            return self._client.call(method, params, timeout_s=timeout_s)
+            try:
+                return self._client.call(method, params, timeout_s=timeout_s)
+            except RcomConnectionError:
+                # the link dropped (node restarted, Wi-Fi hiccup): reads are safe to ask again once,
+                # on a fresh connection (looked up again in the registry); motions never are
+                if method not in IDEMPOTENT_METHODS:
+                    raise
+                self.log.warning("%s: link to the node lost; asking again", method)
+                return self._client.call(method, params, timeout_s=timeout_s)
 
     def _call_binary(self, method: str, params: dict | None = None, *, timeout_s: float | None = None) -> bytes:
         if self._client is None:

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import numpy as np
 
 from leafprobe.config import Config, RigConfig, SerialBackend, SimBackend
-from leafprobe.errors import ConfigError
+from leafprobe.errors import ConfigError, DeviceError
 from leafprobe.rcom import _methods as M
 
 logger = logging.getLogger(__name__)
@@ -84,10 +84,24 @@ class RcomPositionSource:
         self._lock = threading.Lock()
 
     def __call__(self) -> np.ndarray:
-        """The CNC position now, (3,) metres."""
-        with self._lock:
-            r = self._client.call(M.CNC_GET_POSITION)
-        return np.array([r["x"], r["y"], r["z"]], dtype=float)
+        """The CNC position now, (3,) metres.
+
+        Raises
+        ------
+        DeviceError
+            The CNC node cannot be reached or does not know its position.
+        """
+        from leafprobe.rcom._errors import RcomError
+
+        try:
+            with self._lock:
+                r = self._client.call(M.CNC_GET_POSITION)
+            return np.array([r["x"], r["y"], r["z"]], dtype=float)
+        except RcomError as err:
+            problem = err
+        # raised outside the except block: this is not the camera's own link failing
+        raise DeviceError(f"simulated camera: no CNC position from topic '{self._client.topic}' "
+                          f"(registry {self._client.registry}): {problem}")
 
     def close(self) -> None:
         self._client.close()

@@ -13,7 +13,12 @@ Messages (JSON text frames, ``reference/robotics.md`` §6.2)::
 
 Like librcom's registry there are no heartbeats: a node unregisters when it stops, and a client
 that finds nothing answering at a registered address says so. Several requests may be sent on one
-connection. The UDP broadcast discovery of librcom is not implemented: give the registry address.
+connection.
+
+Discovery (librcom 2023, optional here: ``discovery=True``): the registry answers a UDP datagram
+``who-has-the-registry-ip`` sent to its port (10101) with its ``ip:port`` as text;
+:func:`discover_registry` broadcasts the question. It needs one broadcast domain (Wi-Fi client
+isolation breaks it), so an explicit registry address always works too, and tests use that.
 """
 
 from __future__ import annotations
@@ -29,10 +34,42 @@ from leafprobe.rcom._loop import LoopThread, parse_address
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RegistryServer", "RegistryClient", "lookup", "DEFAULT_REGISTRY_PORT"]
+__all__ = ["RegistryServer", "RegistryClient", "lookup", "discover_registry", "DEFAULT_REGISTRY_PORT",
+           "DISCOVERY_QUESTION"]
 
 #: librcom's registry port.
 DEFAULT_REGISTRY_PORT = 10101
+#: The UDP datagram a client broadcasts to find the registry (librcom).
+DISCOVERY_QUESTION = b"who-has-the-registry-ip"
+
+
+def _route_ip(peer: tuple[str, int]) -> str:
+    """This host's IP on the route to ``peer`` (a UDP "connect" sends nothing)."""
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.connect(peer)
+            return s.getsockname()[0]
+    except OSError:
+        return "127.0.0.1"
+
+
+class _DiscoveryProtocol(asyncio.DatagramProtocol):
+    def __init__(self, registry: "RegistryServer") -> None:
+        self.registry = registry
+        self.transport: Any = None
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: tuple) -> None:
+        if data.strip() != DISCOVERY_QUESTION or self.registry.address is None:
+            return
+        host, port = parse_address(self.registry.address)
+        if host in ("0.0.0.0", "::", ""):
+            host = _route_ip(addr[:2])
+        self.transport.sendto(f"{host}:{port}".encode(), addr)
 
 
 class RegistryServer:
@@ -44,12 +81,17 @@ class RegistryServer:
         Interface to bind.
     port : int
         TCP port (librcom: 10101); 0 picks a free one.
+    discovery : bool
+        Also answer librcom's UDP discovery question on the same port number (UDP).
     """
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int = DEFAULT_REGISTRY_PORT) -> None:
+    def __init__(self, *, host: str = "127.0.0.1", port: int = DEFAULT_REGISTRY_PORT,
+                 discovery: bool = False) -> None:
         self.host = host
         self.port = port
+        self.discovery = discovery
         self.address: str | None = None
+        self._udp: Any = None
         self._topics: dict[str, str] = {}
         self._topics_lock = threading.Lock()
         self._loop: LoopThread | None = None
@@ -83,16 +125,30 @@ class RegistryServer:
         host, port = next(iter(self._server.sockets)).getsockname()[:2]
         self.port = port
         self.address = f"{host}:{port}"
-        logger.info("registry: serving on ws://%s", self.address)
+        if self.discovery:
+            async def _udp() -> Any:
+                loop = asyncio.get_running_loop()
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _DiscoveryProtocol(self), local_addr=(self.host, port), allow_broadcast=True)
+                return transport
+
+            try:
+                self._udp = self._loop.run(_udp(), timeout=5)
+            except BaseException:
+                self.stop()
+                raise
+        logger.info("registry: serving on ws://%s%s", self.address, " (UDP discovery on)" if self.discovery else "")
         return self.address
 
     def stop(self) -> None:
         """Stop serving (idempotent)."""
         if self._loop is None:
             return
-        server = self._server
+        server, udp, self._udp = self._server, self._udp, None
 
         async def _close() -> None:
+            if udp is not None:
+                udp.close()
             server.close()
             try:
                 await asyncio.wait_for(server.wait_closed(), 3.0)
@@ -238,3 +294,54 @@ class RegistryClient:
         reply = self._run(_registry_request(self.registry, {"request": "get", "topic": topic}, self.timeout_s))
         address = reply.get("address")
         return address if isinstance(address, str) else None
+
+
+def discover_registry(*, timeout_s: float = 10.0, port: int = DEFAULT_REGISTRY_PORT,
+                      target: str = "255.255.255.255", retry_s: float = 0.5) -> str:
+    """Find the registry by librcom's UDP discovery; returns its ``HOST:PORT``.
+
+    Parameters
+    ----------
+    timeout_s : float
+        Give up after this long, seconds.
+    port : int
+        UDP port the registry listens on (librcom: 10101).
+    target : str
+        Where to send the question: the broadcast address, or one host (``127.0.0.1``).
+    retry_s : float
+        Ask again this often, seconds.
+
+    Raises
+    ------
+    RcomTimeoutError
+        No registry answered within ``timeout_s``.
+    """
+    import socket
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise RcomTimeoutError(f"no RCOM registry answered the discovery broadcast on UDP port {port} "
+                                       f"within {timeout_s:.1f} s; pass the registry address explicitly",
+                                       code=RECEIVE_TIMEOUT)
+            try:
+                s.sendto(DISCOVERY_QUESTION, (target, port))
+            except OSError as err:
+                raise RcomConnectionError(f"cannot send the discovery question to {target}:{port}: {err}",
+                                          code=LINK_CLOSED) from None
+            s.settimeout(min(retry_s, remaining))
+            try:
+                data, _ = s.recvfrom(256)
+            except (socket.timeout, TimeoutError):
+                continue
+            text = data.decode("ascii", "replace").strip()
+            try:
+                parse_address(text)
+            except ValueError:
+                logger.warning("discovery: ignoring a malformed answer %r", text)
+                continue
+            return text

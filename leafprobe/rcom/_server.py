@@ -184,7 +184,8 @@ class RcomServer:
     Examples
     --------
     >>> srv = RcomServer([Method("echo", lambda p: p)], name="demo")
-    >>> srv.start(); srv.address.startswith("127.0.0.1:")
+    >>> address = srv.start()
+    >>> address.startswith("127.0.0.1:")
     True
     >>> srv.stop()
     """

@@ -278,7 +278,10 @@ def cnc_methods(guard: DeviceGuard, *, workspace: Workspace, max_speed_m_s: floa
         v = _speed(p, M.DEFAULT_MOVETO_SPEED) * max_speed_m_s
 
         def go(cnc: Any) -> None:
-            target = np.asarray(cnc.get_position(), dtype=float).copy()
+            if all(p.has(k) for k in "xyz"):
+                target = np.zeros(3)
+            else:  # missing axes stay where they are
+                target = np.asarray(cnc.get_position(), dtype=float).copy()
             for i, k in enumerate("xyz"):
                 if p.has(k):
                     target[i] = float(params[k])
@@ -404,6 +407,8 @@ def gimbal_methods(gimbal: DeviceGuard, camera: DeviceGuard | None = None,
             Method(M.CAMERA_GET_INFO, h_info, timeout_s=call_timeout_s),
         ]
     if fluorometer is not None:
+        from leafprobe.fluorescence import FluorescenceProtocol  # noqa: F401 - import now, not on the event loop
+
         def h_status(params: dict) -> dict:
             try:
                 fluorometer.get()

@@ -111,6 +111,10 @@ def shade_mesh(rgb, part_img, leaf_img, depth_img, ys, xs, prim, bu, bv, tfar, d
                 cg = cg * 0.8 + 0.08
                 cb = cb * 0.8 + 0.08
             mod = (0.55 + 0.6 * tex + 0.35 * (tex2 - 0.5)) * (1.0 + 0.35 * vein)
+            if back:  # the blade is translucent: light from above shines through the underside
+                trans = -(nx * light[0] + ny * light[1] + nz * light[2])
+                if trans > 0:
+                    mod *= 1.0 + 0.6 * trans / shade
             r = cr * mod
             g = cg * mod
             bl = cb * mod
@@ -142,13 +146,13 @@ def shade_mesh(rgb, part_img, leaf_img, depth_img, ys, xs, prim, bu, bv, tfar, d
         depth_img[y, x] = t
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy, half, floor_tex,
                 tex_scale, light_level):
     """Intersect the free pixels' rays with the floor square and shade it."""
     H, W = part_img.shape
     m = floor_tex.shape[0] - 1
-    for y in nb.prange(H):
+    for y in range(H):
         for x in range(W):
             if part_img[y, x] != 0:
                 continue
@@ -172,7 +176,7 @@ def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy,
             depth_img[y, x] = t
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def to_uint8(rgb, sigma, seed):
     """Colours in [0, 1] to 8-bit, with optional zero-mean noise of standard deviation ``sigma``
     grey levels.
@@ -186,7 +190,7 @@ def to_uint8(rgb, sigma, seed):
     scale = sigma * math.sqrt(6.0)  # u1 + u2 - 1 with u ~ U(0, 1) has variance 1/6
     golden = np.uint64(0x9E3779B97F4A7C15)
     base = np.uint64(seed) * golden
-    for y in nb.prange(H):
+    for y in range(H):
         for x in range(W):
             h = base + np.uint64(y * W + x) * golden
             h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
@@ -195,11 +199,11 @@ def to_uint8(rgb, sigma, seed):
             for c in range(C):
                 v = rgb[y, x, c] * 255.0 + 0.5
                 if sigma > 0:
-                    a = float(h & np.uint64(1023)) * (1.0 / 1024.0)
+                    a = np.int64(h & np.uint64(1023))
                     h = h >> np.uint64(10)
-                    b = float(h & np.uint64(1023)) * (1.0 / 1024.0)
+                    b = np.int64(h & np.uint64(1023))
                     h = h >> np.uint64(10)
-                    v += (a + b - 1.0 + 1.0 / 1024.0) * scale
+                    v += (float(a + b) * (1.0 / 1024.0) - 1.0 + 1.0 / 1024.0) * scale
                 if v < 0:
                     v = 0.0
                 elif v > 255:

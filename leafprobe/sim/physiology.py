@@ -163,14 +163,17 @@ def sample_leaf_physiology(state: str, rng: np.random.Generator) -> dict:
         jitter("a0", 0.05, hi=1.0)
         jitter("n0", 0.15)
         jitter("d0", 0.25, hi=0.5)
+    # Within-leaf gradients (per unit of u, v): pigment/optics, electron-sink capacity and NPQ
+    # capacity vary by ~5-10 % across a leaf; a light-stressed leaf was also unevenly exposed.
     gradient = {
-        "fm_rel": _grad(rng, 0.06),
+        "fm_rel": _grad(rng, 0.10),
         "k_p": _grad(rng, 0.02),
-        "npq_max": _grad(rng, 0.04),
-        "k_ox_max": _grad(rng, 0.04),
+        "npq_max": _grad(rng, 0.08),
+        "k_ox_max": _grad(rng, 0.08),
     }
     if state == "light-stressed":
-        gradient["d0"] = _grad(rng, 0.01)
+        gradient["d0"] = _grad(rng, 0.02)
+        gradient["a0"] = _grad(rng, 0.06)
     return {
         "state": state,
         "model": MODEL_TAG,

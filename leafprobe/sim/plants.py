@@ -47,7 +47,8 @@ _POT_TOP_R = 0.055
 _POT_BOTTOM_R = 0.042
 _SOIL_DEPTH = 0.012
 _DEFAULT_LEAVES = {"pilea": 9, "chenopodium": 11}
-_MAX_LEAVES = 40
+_MAX_LEAVES = 30
+_PLANT_ATTEMPTS = 6
 _STATES = ("dark-acclimated", "light-stressed")
 
 
@@ -269,7 +270,7 @@ def _place_blade(b: _Builder, leaf_id: int, vl: NDArray, fl: NDArray, uvl: NDArr
 # ------------------------------------------------------------------------------------- species
 def _pilea(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
            margin: float) -> list[tuple[NDArray, NDArray]]:
-    stem_h = rng.uniform(0.05, 0.08)
+    stem_h = rng.uniform(0.05, 0.08) * (1.0 if n <= 14 else min(1.7, n / 14))
     lean = rng.normal(0, 0.004, 2)
     top = np.array([center[0] + lean[0], center[1] + lean[1], soil_z + stem_h])
     bottom = np.array([center[0], center[1], soil_z - 0.003])
@@ -359,12 +360,14 @@ def _rhomboid_outline(length: float, width: float, x_c: float, teeth: float, rng
 
 def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
                  margin: float) -> list[tuple[NDArray, NDArray]]:
-    n_stems = 1 if n < 8 or rng.random() < 0.5 else 2
+    n_stems = (1 if n < 8 or rng.random() < 0.5 else 2) if n <= 20 else int(np.ceil(n / 8))
     stems = []
+    side_az = rng.uniform(0, 2 * np.pi)
     for k in range(n_stems):
-        off = np.zeros(2) if k == 0 else rng.normal(0, 1, 2)
-        if k:
-            off = 0.022 * off / np.linalg.norm(off)
+        off = np.zeros(2)
+        if k:  # side shoots around the main stem
+            a = side_az + 2 * np.pi * (k - 1) / (n_stems - 1) + rng.normal(0, 0.2)
+            off = 0.022 * np.array([np.cos(a), np.sin(a)])
         height = rng.uniform(0.15, 0.18) if k == 0 else rng.uniform(0.10, 0.14)
         lean = rng.normal(0, 0.012, 2) + 0.6 * off
         base = np.array([center[0] + off[0], center[1] + off[1], soil_z - 0.003])
@@ -376,7 +379,12 @@ def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.ra
         b.add(sv, sf, Part.STEM)
         b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
         stems.append(path)
-    share = [n] if n_stems == 1 else [n - n // 3, n // 3]
+    if n_stems == 1:
+        share = [n]
+    else:  # the main stem carries the most leaves
+        main = n - n // 3 if n_stems == 2 else int(round(n / n_stems * 1.3))
+        rest = n - main
+        share = [main] + [rest // (n_stems - 1) + (1 if i < rest % (n_stems - 1) else 0) for i in range(n_stems - 1)]
     placed: list[tuple[NDArray, NDArray]] = []
     leaf_id = 0
     for path, m in zip(stems, share):
@@ -454,7 +462,7 @@ def generate_plant(
     seed : int
         Seed of the generator; the same arguments give the same plant.
     leaves : int, optional
-        Number of leaves (1 to 40); default 9 for pilea, 11 for chenopodium.
+        Number of leaves (1 to 30); default 9 for pilea, 11 for chenopodium.
     center_m : (2,) tuple of float
         Plant axis (x, y) in the world frame, metres (the scan path's ``center_m``).
     base_z_m : float
@@ -470,24 +478,30 @@ def generate_plant(
     Raises
     ------
     ConfigError
-        Unknown ``kind``, a leaf count outside 1-40, or leaves that cannot be placed without
-        touching each other.
+        Unknown ``kind``, a leaf count outside 1-30, or leaves that cannot be placed without
+        touching each other (after six layouts; likely beyond ~25 leaves).
     """
     if kind not in PLANT_KINDS:
         raise ConfigError(f"unknown plant type {kind!r}; use one of {', '.join(PLANT_KINDS)}")
     n = _DEFAULT_LEAVES[kind] if leaves is None else int(leaves)
     if not 1 <= n <= _MAX_LEAVES:
         raise ConfigError(f"--leaves must be between 1 and {_MAX_LEAVES}, got {leaves}")
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), PLANT_KINDS.index(kind)]))
-    geo_rng, phys_rng = rng.spawn(2)
     center = np.array([float(center_m[0]), float(center_m[1])])
-    b = _Builder()
-    soil_z = _pot_and_soil(b, (center[0], center[1]), float(base_z_m), geo_rng)
     # positions were designed for the default rim height; shift them with base_z_m
     dz = float(base_z_m) - (-0.315)
     grow = _pilea if kind == "pilea" else _chenopodium
-    soil_ref = soil_z - dz
-    placed = grow(b, n, center, soil_ref, geo_rng, clearance_m)
+    for attempt in range(_PLANT_ATTEMPTS):  # a crowded layout is re-drawn (deterministically)
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), PLANT_KINDS.index(kind), attempt]))
+        geo_rng, phys_rng = rng.spawn(2)
+        b = _Builder()
+        soil_z = _pot_and_soil(b, (center[0], center[1]), float(base_z_m), geo_rng)
+        try:
+            placed = grow(b, n, center, soil_z - dz, geo_rng, clearance_m)
+            break
+        except ConfigError:
+            if attempt == _PLANT_ATTEMPTS - 1:
+                raise
+            logger.debug("%s seed %d: layout %d too crowded, drawing another", kind, seed, attempt)
     vertices = np.concatenate(b.verts)
     faces = np.concatenate(b.faces)
     face_part = np.concatenate(b.part)

@@ -1,7 +1,7 @@
 """Headless renderer of the digital twin: embree ray casting (embreex), numpy shading.
 
 The picture imitates the real scanners' (plant on a dark grey floor in a black room): the plant,
-pot and soil are ray-cast with embree; the floor is a textured square (0.8 m, centred on the plant
+pot and soil are ray-cast with embree; the floor is a textured square (1.2 m, centred on the plant
 axis) under the pot, intersected analytically; everything else is black. Leaves are green with a
 procedural texture fixed to the leaf surface (multi-scale noise plus veins), so that image features
 match between views; Lambert shading from a light above plus a little ambient and head light;
@@ -40,7 +40,7 @@ logger = logging.getLogger(__name__)
 __all__ = ["Renderer", "RenderResult", "encode_leaf_id_png", "decode_leaf_id_png"]
 
 _BLOCK = 4
-_FLOOR_HALF_M = 0.40
+_FLOOR_HALF_M = 0.60
 _LEAF_TEX_PERIOD_M = 0.04
 _FLOOR_TEX_PERIOD_M = 0.40
 

@@ -48,12 +48,13 @@ def test_ratios_do_not_depend_on_the_gap(stress, leaves):
 
 def test_all_stress_protocol_parameters_are_reported(stress, leaves):
     res = analyze_trace(simulate_trace(leaves[0], stress, rng=np.random.default_rng(0)))
-    names = {"fo", "fm", "fv_fm", "fs", "fm_prime", "phi_psii", "npq", "npq_t", "qp", "ql", "fo_prime",
+    names = {"fo", "fm", "fv_fm", "fs", "fm_prime", "phi_psii", "npq", "npq_t", "qp", "ql", "qn", "phi_no", "phi_npq", "fo_prime",
              "fvp_fmp", "retr", "stress_ratio", "f_post1", "f_dark"}
     assert names <= set(res.parameters)
     p = res.parameters
     assert 0 <= p["phi_psii"] <= p["fvp_fmp"] <= p["fv_fm"] < 1
     assert 0 <= p["qp"] <= 1 and 0 <= p["ql"] <= 1
+    assert p["phi_psii"] + p["phi_npq"] + p["phi_no"] == pytest.approx(1.0)
     assert p["retr"] == pytest.approx(p["phi_psii"] * 400.0)
     assert set(res.windows) == {"fo", "fm", "fs", "fm_prime", "f_post1", "f_dark"}
     assert res.windows["fo"]["phase"] == "dark1" and res.windows["fo"]["n"] >= 55

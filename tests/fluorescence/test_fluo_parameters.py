@@ -78,3 +78,12 @@ def test_multispeq_default_windows_give_a_close_value(shared_data):
     res = analyze_trace(read_trace(shared_data / "multispeq-example-trace" / "trace.json", protocol=default), default)
     assert abs(res.parameters["phi_psii"] - 0.26874) < 0.01
     assert "flash_not_saturating:flash" not in res.flags
+
+
+def test_quantum_yields_partition_to_one():
+    fo, fm, fs, fmp = 200.0, 1000.0, 450.0, 600.0
+    fop = F.fo_prime_calculated(fo, fm, fmp)
+    total = F.phi_psii(fs, fmp) + F.phi_npq(fo, fm, fs, fop, fmp) + F.phi_no(fo, fm, fs, fop, fmp)
+    assert total == pytest.approx(1.0)
+    assert F.qn(fo, fm, fop, fmp) == pytest.approx(1 - (fmp - fop) / (fm - fo))
+    assert 0 < F.phi_no(fo, fm, fs, fop, fmp) < 1

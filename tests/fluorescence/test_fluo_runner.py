@@ -63,6 +63,14 @@ def test_analyze_writes_per_measurement_leaf_and_plant(measured_scan):
     het = plant["heterogeneity"]
     assert het["between_leaf_fraction"] > 0.9 and het["within_leaf_cv"] < 0.05
     assert {"fv_fm", "npq", "phi_psii"} <= set(plant["parameters"])
+    # dictionary codes per trace: one code separates the stressed leaf's traces from the others
+    assert doc["dictionary"]["n_traces"] == 20 and len(doc["dictionary"]["model"]["atoms"]) == 4
+    coded = [m for m in doc["measurements"] if "codes" in m]
+    assert len(coded) == 20 and all(len(m["codes"]) == 4 for m in coded)
+    stressed = np.array([m["codes"] for m in coded if m["leaf_id"] == 1])
+    others = np.array([m["codes"] for m in coded if m["leaf_id"] != 1])
+    assert any(stressed[:, j].min() > others[:, j].max() or stressed[:, j].max() < others[:, j].min()
+               for j in range(4))
 
 
 def test_analyze_needs_measurements(tmp_path):
@@ -72,3 +80,21 @@ def test_analyze_needs_measurements(tmp_path):
     scan.append_file(MEASUREMENTS, "journal", b"{}\n", "jsonl")
     with pytest.raises(FilesetMissingError, match="holds no trace file"):
         analyze(scan)
+
+
+def test_outliers_and_heterogeneity_on_hand_made_leaves():
+    from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant
+
+    def meas(leaf, values):
+        return [{"leaf_id": leaf, "location_index": k, "parameters": {"stress_ratio": v}, "flags": [], "error": None}
+                for k, v in enumerate(values)]
+
+    base = [0.20, 0.21, 0.19, 0.20, 0.20]
+    ms = meas(0, base) + meas(1, base) + meas(2, base) + meas(3, [0.40, 0.41, 0.39, 0.40, 0.40])
+    plant = aggregate_plant(aggregate_leaves(ms))
+    assert [o["leaf_id"] for o in plant["outliers"]] == [3]
+    assert plant["distribution"]["n"] == 20
+    # two equal groups: heterogeneous, but no single leaf stands out
+    two = meas(0, base) + meas(1, base) + meas(2, [0.40] * 5) + meas(3, [0.41] * 5)
+    plant = aggregate_plant(aggregate_leaves(two))
+    assert plant["outliers"] == [] and plant["heterogeneity"]["between_leaf_cv"] > 0.3

@@ -118,3 +118,17 @@ def test_bad_files_give_clear_errors(content, message):
 def test_missing_file(tmp_path):
     with pytest.raises(TraceError, match="does not exist"):
         read_trace(tmp_path / "nope.json")
+
+
+def test_phases_of_a_headerless_device_csv_follow_the_sample_counts(light_curve):
+    """A 2-column CSV of a complete light-curve run: the 22 phases are found by sample count
+    (the nominal durations drift by > 1 s from the device timing over the run)."""
+    from leafprobe.fluorescence._parameters import phase_indices
+
+    leaf = sample_leaf_physiology("dark-acclimated", np.random.default_rng(0))
+    tr = simulate_trace(leaf, light_curve, rng=np.random.default_rng(1))
+    text = "\n".join(f"{t:.5f},{f:g}" for t, f in zip(tr.time_s, tr.fluorescence))
+    bare = parse_trace(text)
+    assert bare.phase is None
+    idx = phase_indices(bare, light_curve)
+    assert np.array_equal(np.concatenate([np.full(i.size, k) for k, i in enumerate(idx)]), tr.phase)

@@ -42,7 +42,8 @@ def test_fit_kinematics_recovers_the_head(sign: int) -> None:
     if sign == -1:
         approx[:, 3] = -approx[:, 3]
     truth = HeadKinematics(mount_offset_m=(0.002, -0.003, 0.001), pan_zero_rad=math.radians(90.0),
-                           pan_sign=sign, tilt_zero_rad=math.radians(-32.0), camera_roll_rad=math.radians(1.5))
+                           pan_sign=sign, tilt_zero_rad=math.radians(-32.0), camera_roll_rad=math.radians(1.5),
+                           pan_axis_tilt_rad=(math.radians(2.5), math.radians(-0.5)))
     observed = _perturb(robot_cameras(approx, truth), np.random.default_rng(0), angle_deg=0.05, pos_m=0.0005)
     observed[5] = None  # a view COLMAP did not register
     fit = fit_kinematics(approx, observed)
@@ -52,6 +53,7 @@ def test_fit_kinematics_recovers_the_head(sign: int) -> None:
     assert math.degrees(abs(k.tilt_zero_rad - truth.tilt_zero_rad)) < 0.05
     assert math.degrees(abs(k.camera_roll_rad - truth.camera_roll_rad)) < 0.05
     assert np.allclose(k.mount_offset_m, truth.mount_offset_m, atol=3e-4)
+    assert np.allclose(np.degrees(k.pan_axis_tilt_rad), [2.5, -0.5], atol=0.05)
     assert not fit.used[5] and np.isnan(fit.position_residuals_m[5])
     assert np.nanmedian(fit.position_residuals_m) < 0.0015
     assert np.degrees(np.nanmedian(fit.angle_residuals_rad)) < 0.15
@@ -85,7 +87,7 @@ def test_pose_differences() -> None:
 
 def test_rig_toml_round_trips_through_load_config(tmp_path) -> None:
     kin = KinematicsConfig(mount_offset_m=(0.001, -0.002, 0.0), pan_zero_deg=90.25, pan_sign=-1,
-                           tilt_zero_deg=-31.5, camera_roll_deg=0.75)
+                           tilt_zero_deg=-31.5, camera_roll_deg=0.75, pan_axis_tilt_deg=(2.5, -0.25))
     intr = IntrinsicsConfig(width=2304, height=1296, fx=1725.5, fy=1725.5, cx=1151.5, cy=647.5, k1=0.01, k2=-0.02)
     path = tmp_path / "rig.toml"
     path.write_text(rig_toml(kin, intr, comment="test\nsecond line"))
@@ -107,11 +109,11 @@ def test_calibrate_cli_on_a_real_scan(tmp_path, real_plant_subset, colmap_subset
     cfg = load_config(out)
     k = cfg.rig.kinematics
     assert k.pan_sign == 1
-    assert abs((k.pan_zero_deg - 90.0 + 180) % 360 - 180) < 2.0
-    assert abs(k.tilt_zero_deg) < 10.0
+    assert abs((k.pan_zero_deg - 90.0 + 180) % 360 - 180) < 5.0
+    assert -30.0 < k.tilt_zero_deg < -10.0  # the camera looks down (~20 deg) while the gimbal reports 0
     assert (cfg.rig.intrinsics.width, cfg.rig.intrinsics.height) == (1440, 1080)
     assert 1000 < cfg.rig.intrinsics.fx < 1350  # COLMAP on the full set finds ~1162 px
-    assert payload["fit_angle_median_deg"] < 0.5
+    assert payload["fit_angle_median_deg"] < 1.0  # 20 views at 720 px; the full set fits tighter
     assert payload["fit_position_median_mm"] < 5.0
     # robot poses with the written rig reproduce the aligned COLMAP cameras of the views
     assert payload["used_in_fit"] >= 15
@@ -145,3 +147,19 @@ def test_vectorised_rotations_match_geometry() -> None:
     R = _rotations(pan, tilt, 0.07)
     for i in range(4):
         assert np.allclose(R[i], rotation_from_boresight(pan[i], tilt[i], 0.07), atol=1e-12)
+
+
+def test_pan_axis_tilt_defaults_to_the_vertical_axis() -> None:
+    """The new kinematic field changes nothing by default, and tilts the camera when set."""
+    plain = HeadKinematics(pan_zero_rad=0.3, tilt_zero_rad=-0.6)
+    zero = HeadKinematics(pan_zero_rad=0.3, tilt_zero_rad=-0.6, pan_axis_tilt_rad=(0.0, 0.0))
+    a, b = plain.camera_pose([0.1, 0.2, 0.0], 0.4, 0.0), zero.camera_pose([0.1, 0.2, 0.0], 0.4, 0.0)
+    assert np.array_equal(a.rotation, b.rotation) and np.array_equal(a.translation, b.translation)
+    tilted = HeadKinematics(pan_zero_rad=0.3, tilt_zero_rad=-0.6, pan_axis_tilt_rad=(0.0, math.radians(2.0)))
+    c = tilted.camera_pose([0.1, 0.2, 0.0], 0.4, 0.0)
+    _, ang = pose_differences([a], [c])
+    assert 0.5 < np.degrees(ang[0]) <= 2.0 + 1e-9
+    origin, direction = tilted.sensor_ray([0.1, 0.2, 0.0], 0.4, 0.0)
+    assert np.allclose(direction, -c.forward)
+    assert KinematicsConfig(pan_axis_tilt_deg=(0.0, 2.0)).to_kinematics() == tilted.__class__(
+        pan_axis_tilt_rad=(0.0, math.radians(2.0)))

@@ -119,11 +119,12 @@ def test_colmap_on_real_views(real_plant_subset, colmap_subset_workdir) -> None:
     assert np.nanmedian(res.residuals_m) < 0.005
     assert np.array_equal(res.excluded, ~(res.residuals_m <= 0.005))
     assert res.scale > 0 and res.points > 500 and res.reprojection_error_px < 1.5
-    # the aligned cameras look at the plant (ROMI circle centre (375, 375) mm)
+    # seen from above, the aligned cameras look at the plant axis (ROMI circle centre (375, 375) mm)
     for pose in res.poses:
-        to_plant = np.array([0.375, 0.375, pose.centre[2]]) - pose.centre
-        cos = to_plant @ pose.forward / np.linalg.norm(to_plant)
-        assert cos > np.cos(np.radians(15))
+        to_plant = (np.array([0.375, 0.375]) - pose.centre[:2])
+        fwd = pose.forward[:2]
+        cos = to_plant @ fwd / np.linalg.norm(to_plant) / np.linalg.norm(fwd)
+        assert cos > np.cos(np.radians(10))
     again = colmap_cameras(paths, priors, default_camera, camera_model="RADIAL", max_image_size=720,
                            workdir=colmap_subset_workdir, reuse=True)
     assert again.reused

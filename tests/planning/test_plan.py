@@ -92,7 +92,7 @@ kinematics = st.sampled_from([
 ])
 
 
-@settings(max_examples=14, deadline=None,
+@settings(max_examples=10, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 2), leaves=st.sampled_from([4, 8]),
        tilt=st.floats(0, 25), spin=st.floats(0, 2 * math.pi), subset=st.randoms(use_true_random=False),

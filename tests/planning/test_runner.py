@@ -61,8 +61,17 @@ def test_occupancy_sources(tmp_path, make_twin):
     scan, _ = _scan(tmp_path, make_twin, voxels=False)
     occ, source, cloud = read_occupancy(scan)
     assert source == "pointcloud" and len(occ) > 1000 and cloud.shape[1] == 3
-    scan2, _ = _scan(tmp_path / "b", make_twin, cloud=False)
+    scan2, plant = _scan(tmp_path / "b", make_twin, cloud=False)
     assert read_occupancy(scan2)[1] == "none"
+    from leafprobe.acquisition._scan import mesh_to_ply
+    from leafprobe.store import GROUND_TRUTH
+
+    with scan2.write_fileset(GROUND_TRUTH) as w:
+        w.write_raw("mesh", mesh_to_ply(plant.mesh.vertices, plant.mesh.faces, plant.face_leaf_id,
+                                        plant.face_part), "ply")
+    occ, source, pts = read_occupancy(scan2)
+    assert source == "ground_truth"
+    assert np.allclose(pts.min(axis=0), plant.mesh.bounds[0], atol=1e-3)
 
 
 def test_bad_input_still_writes_a_plan(tmp_path, make_twin, caplog):

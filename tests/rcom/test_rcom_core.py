@@ -192,3 +192,20 @@ def test_client_by_topic_follows_reregistration(server):
                 rc.register("test", other.address)
                 server.stop()
                 assert c.call("echo", {}) == {"moved": True}
+
+
+def test_client_refuses_params_that_are_not_json(server):
+    with RcomClient(server.address, timeout_s=3) as c:
+        with pytest.raises(RcomInvalidParamsError):
+            c.call("echo", {"x": float("nan")})
+        assert c.call("echo", {"x": 1.0}) == {"x": 1.0}
+
+
+def test_udp_discovery():
+    from leafprobe.rcom._registry import discover_registry
+
+    with RegistryServer(port=0, discovery=True) as reg:
+        port = parse_address(reg.address)[1]
+        assert discover_registry(timeout_s=3, port=port, target="127.0.0.1") == reg.address
+    with pytest.raises(RcomTimeoutError, match="no RCOM registry answered"):
+        discover_registry(timeout_s=0.3, port=port, target="127.0.0.1", retry_s=0.1)

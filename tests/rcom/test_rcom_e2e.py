@@ -67,6 +67,18 @@ def test_scan_through_rcom(nodes, tmp_path):
         assert img.std() > 5  # a rendered plant, not a blank frame
     np.testing.assert_allclose(final, np.array(images[-1].get_metadata("approximate_pose")[:3]) / 1000)
     assert result is not None
+    # the gimbal node's camera rendered from the CNC node's position (another process): a local twin
+    # of the same plant, rendered at the recorded pose, shows the same picture
+    from leafprobe.sim.twin import DigitalTwin
+
+    twin = DigitalTwin.from_config(Config(), seed=0, scale=SCALE)
+    kin = cfg.rig.kinematics.to_kinematics()
+    for f in (images[0], images[4]):
+        x, y, z, pan, tilt = f.get_metadata("approximate_pose")
+        pose = kin.camera_pose(np.array([x, y, z]) / 1000, math.radians(pan), math.radians(tilt))
+        expected = twin.render(pose, noise=False).rgb.astype(float)
+        got = np.asarray(Image.open(io.BytesIO(f.read_raw())), dtype=float)
+        assert np.abs(got - expected).mean() < 5.0  # ~2-3 (noise + JPEG); a 3 cm / 10 deg offset gives ~9
 
 
 def test_backends_safety_through_the_nodes(nodes):

@@ -204,3 +204,32 @@ def test_gimbal_node_camera_follows_cnc_node(registry, cnc_node):
             # the render moved with the CNC node's position
             assert np.abs(img1.astype(int) - img2.astype(int)).mean() > 2
     source.close()
+
+
+def test_serve_node_registers_refreshes_and_unregisters(registry):
+    from leafprobe.rcom import Method, RegistryClient
+    from leafprobe.rcom.nodes import advertised_address, serve_node
+
+    stop = threading.Event()
+    ready: list[str] = []
+    t = threading.Thread(target=serve_node, args=([Method("ping", lambda p: "pong")],),
+                         kwargs=dict(topic="probe", registry=registry, stop=stop, on_ready=ready.append,
+                                     refresh_s=0.1), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 10
+    while not ready:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    reg = RegistryClient(registry)
+    assert reg.get("probe") == ready[0]
+    reg.unregister("probe")  # e.g. the registry restarted and forgot it
+    time.sleep(0.4)
+    assert reg.get("probe") == ready[0]  # re-registered by the refresh loop
+    with RcomClient(topic="probe", registry=registry, timeout_s=2) as c:
+        assert c.call("ping") == "pong"
+    stop.set()
+    t.join(5)
+    assert not t.is_alive() and reg.get("probe") is None
+    # a wildcard bind is registered under this host's address on the route to the registry
+    assert advertised_address("0.0.0.0:4321", "127.0.0.1:10101") == "127.0.0.1:4321"
+    assert advertised_address("192.168.1.20:4321", "127.0.0.1:10101") == "192.168.1.20:4321"

@@ -37,7 +37,7 @@ import serial
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
-from leafprobe.devices._serial_io import LineBuffer, read_available
+from leafprobe.devices._serial_io import LineBuffer, close_in_background, read_available
 from leafprobe.devices.ambit._segments import (
     DEFAULT_TICK_FACTOR,
     MAX_POINTS,
@@ -352,8 +352,9 @@ class AmbitSensor(DeviceBase):
             if line is None:
                 if self.clock.time() - t_before < 0.5 * self._read_timeout_s:
                     self.clock.sleep(max(0.1, duration / 20))  # a virtual clock that does not move by itself
-                silent = time.monotonic() - last_rx > self.timeout_s and self.clock.time() > sent + duration
-                if self.clock.time() > deadline or silent:
+                # give up when the clock is past the run's deadline and nothing came for timeout_s
+                # real seconds (with a shared virtual clock, the simulator may still be computing)
+                if self.clock.time() > deadline and time.monotonic() - last_rx > self.timeout_s:
                     if "timing" in blocks and all(t in blocks for t in ("s_630", "r_630")):
                         break  # everything arrived but "Data sent" was lost
                     raise DeviceTimeoutError(f"{self.name}: the run's data did not arrive in time")
@@ -481,11 +482,8 @@ class AmbitSensor(DeviceBase):
 
     # -------------------------------------------------------------------------------- serial
     def _lost(self, err: Exception) -> DeviceError:
-        try:
-            if self._ser is not None:
-                self._ser.close()
-        except (OSError, serial.SerialException):
-            pass
+        if self._ser is not None:
+            close_in_background(self._ser)
         self._ser = None
         return DeviceError(f"{self.name}: lost the connection to the Ambit on {self.port} ({err}); the next call reconnects")
 
@@ -527,10 +525,12 @@ class AmbitSensor(DeviceBase):
         seconds after the clock budget is spent ends the wait too)."""
         real_end = time.monotonic() + budget_s
         clock_end = self.clock.time() + budget_s
+        last_rx = time.monotonic()
         while True:
             t_before = self.clock.time()
             line = self._read_line()
             if line is not None:
+                last_rx = time.monotonic()
                 if accept(line):
                     return line
                 self.log.debug("ignored line %r", line[:60])
@@ -538,7 +538,7 @@ class AmbitSensor(DeviceBase):
             if clock_budget:
                 if self.clock.time() - t_before < 0.5 * self._read_timeout_s:
                     self.clock.sleep(max(0.1, budget_s / 40))  # a virtual clock that does not move by itself
-                if self.clock.time() > clock_end:
+                if self.clock.time() > clock_end and time.monotonic() - last_rx > self.timeout_s:
                     raise DeviceTimeoutError(f"{self.name}: no answer from the Ambit within {budget_s:.1f} s")
             elif time.monotonic() > real_end:
                 raise DeviceTimeoutError(f"{self.name}: no answer from the Ambit within {budget_s:.1f} s")

@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
-from leafprobe.devices._serial_io import LineBuffer, read_available
+from leafprobe.devices._serial_io import LineBuffer, close_in_background, read_available
 from leafprobe.errors import (
     DeviceError,
     DeviceTimeoutError,
@@ -690,11 +690,8 @@ class GrblCNC(DeviceBase):
 
     def _lost_link(self, err: Exception) -> PositionLostError:
         self.log.warning("connection lost: %s", err)
-        try:
-            if self._ser is not None:
-                self._ser.close()
-        except (OSError, serial.SerialException):
-            pass
+        if self._ser is not None:
+            close_in_background(self._ser)
         self._ser = None
         self._homed = False
         self._pending.clear()
@@ -895,7 +892,13 @@ class GrblCNC(DeviceBase):
 
     def _resync(self) -> None:
         """Bring the line stream back in step: send ``$G`` and wait for its ``[GC:...]`` + ``ok``."""
-        for attempt in range(self.retries + 2):
+        attempts = self.retries + 2
+        for attempt in range(attempts):
+            if attempt == attempts - 1 and self._homed:
+                # last resort: grbl may sit in a critical alarm whose message was lost; only a
+                # reset clears it, and the position can no longer be trusted
+                self._homed = False
+                self.log.warning("grbl does not answer '$G'; soft reset (re-home afterwards)")
             if attempt > 0 and not self._homed:
                 self._write(b"\x18")  # clears a critical alarm; the position is already lost
             self._pending.clear()

@@ -30,7 +30,7 @@ import serial
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
-from leafprobe.devices._serial_io import LineBuffer, read_available
+from leafprobe.devices._serial_io import LineBuffer, close_in_background, read_available
 from leafprobe.errors import DeviceError, DeviceTimeoutError, FirmwareError, PositionLostError
 
 if TYPE_CHECKING:
@@ -355,11 +355,8 @@ class FeatherGimbal(DeviceBase):
         self.sent_lines.append(line)
 
     def _drop_port(self) -> None:
-        try:
-            if self._ser is not None:
-                self._ser.close()
-        except (OSError, serial.SerialException):
-            pass
+        if self._ser is not None:
+            close_in_background(self._ser)
         self._ser = None
 
     def _read_line(self) -> str | None:

@@ -95,6 +95,9 @@ class FirmwareSim:
         self.faults = FaultInjector(faults or FaultConfig())
         self.rx_buffer_size = rx_buffer_size
         self.eol = eol
+        #: Real seconds between a host connection and :meth:`on_connect` (the boot banner); a
+        #: pyserial ``socket://`` port flushes what arrives while it opens.
+        self.boot_delay_s = 0.05
         #: Bytes lost because the receive buffer was full.
         self.rx_overflows = 0
         #: Highest fill of the receive buffer seen, bytes.
@@ -131,6 +134,7 @@ class FirmwareSim:
 
     def attach(self, link: Link) -> None:
         """A host connected: the device boots (subclasses emit their banner in :meth:`on_boot`)."""
+        time.sleep(self.boot_delay_s)  # a board resetting on DTR takes a moment to boot
         with self._state_lock:
             self._flush_input()
             self._link = link
@@ -222,6 +226,7 @@ class FirmwareSim:
                 time.sleep(self.faults.config.delay_s)
             elif kind is not None:
                 data = self.faults.corrupt(data, kind)
+                self.on_corrupted_output()
             link = self._link
             if link is None:
                 return
@@ -229,6 +234,9 @@ class FirmwareSim:
                 link.write(data)
             except OSError:
                 pass
+
+    def on_corrupted_output(self) -> None:
+        """Called before a corrupted line goes out (simulators record it for tests)."""
 
     def inject(self, event: str) -> None:
         """Trigger a fault event: ``disconnect``, ``alarm`` or ``reset`` (subclasses extend)."""

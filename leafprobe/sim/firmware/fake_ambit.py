@@ -91,6 +91,9 @@ class FakeAmbit(FirmwareSim):
         Identity strings.
     rest_s : float
         Light history is forgotten after this long without a run (the leaf re-acclimates).
+    model : {"physiology", "simple"}
+        ``physiology``: the Kitajima-Butler leaf of :func:`leafprobe.fluorescence.simulate_trace`
+        (when importable); ``simple``: a cheap saturating response, for protocol-level tests.
     clock : Clock, optional
         Time base (default: virtual time).
     faults : FaultConfig, optional
@@ -110,6 +113,7 @@ class FakeAmbit(FirmwareSim):
         firmware: str = "1.4.0-sim",
         device_id: str = "AA:BB:CC:DD:EE:FF",
         rest_s: float = 300.0,
+        model: str = "physiology",
         clock: Clock | None = None,
         faults: FaultConfig | None = None,
     ) -> None:
@@ -122,9 +126,12 @@ class FakeAmbit(FirmwareSim):
         self.tick_factor = float(tick_factor)
         self.name, self.firmware, self.device_id = name, firmware, device_id
         self.rest_s = rest_s
+        if model not in ("physiology", "simple"):
+            raise ValueError(f"model must be 'physiology' or 'simple', got {model!r}")
+        self.model = model
         self._history: list[tuple[int, int, float]] = []  # (points, freq, umol) of past segments
         self._last_end: float | None = None
-        self._run_corrupted = False
+        self._current: list[AmbitRunRecord] = []
         #: Every run executed, in order.
         self.runs: list[AmbitRunRecord] = []
 
@@ -143,11 +150,9 @@ class FakeAmbit(FirmwareSim):
     def inject(self, event: str) -> None:
         super().inject("reset" if event == "alarm" else event)
 
-    def emit(self, line: str) -> None:
-        before = sum(self.faults.counts[k] for k in ("drop", "garble"))
-        super().emit(line)
-        if sum(self.faults.counts[k] for k in ("drop", "garble")) != before:
-            self._run_corrupted = True
+    def on_corrupted_output(self) -> None:
+        for record in self._current:
+            record.corrupted = True
 
     # ------------------------------------------------------------------------------- commands
     def handle_line(self, line: str) -> None:
@@ -166,13 +171,13 @@ class FakeAmbit(FirmwareSim):
             if segs is None:
                 self.emit("bad_arrun")
                 return
-            self._run_corrupted = False
             record = self._execute(segs)
+            self._current = [record]
             if token == "arrun1":
                 self._emit_plotting(record)
             else:
                 self._emit_blocks(record)
-            record.corrupted = self._run_corrupted
+            self._current = []
         else:
             self.emit("BAD COMMAND")
 
@@ -220,7 +225,7 @@ class FakeAmbit(FirmwareSim):
             from leafprobe.fluorescence import FluorescenceProtocol, Phase, simulate_trace
         except ImportError:
             simulate_trace = None
-        if simulate_trace is not None and self.physiology is not None:
+        if simulate_trace is not None and self.physiology is not None and self.model == "physiology":
             phases = []
             for i, (n, f, umol) in enumerate(self._history + new):
                 kind = "dark" if umol < 1.0 else "actinic"
@@ -351,10 +356,9 @@ class FakeAmbit(FirmwareSim):
         if not runs:
             self.emit(json.dumps({"error": "bad_arrun"}))
             return
-        self._run_corrupted = False
         records = [self._execute(segs) for segs in runs]
+        self._current = records
         body = {"device_name": "Ambit", "device_version": "1", "device_battery": 0, "device_firmware": self.firmware,
                 "sample": [{"protocol_id": "NaN", "set": [self._trace3(r) for r in records]}]}
         self.emit(json.dumps(body, separators=(",", ":")) + FRAME_TOKEN)
-        for r in records:
-            r.corrupted = self._run_corrupted
+        self._current = []

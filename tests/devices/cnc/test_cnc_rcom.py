@@ -85,3 +85,21 @@ def test_unknown_topic_or_registry():
         address = reg.address
     with pytest.raises(RcomConnectionError, match="registry at .* is not reachable"):
         _cnc(address).connect()
+
+
+def test_reads_survive_a_node_restart():
+    with RegistryServer(port=0) as reg:
+        sim = SimCNC(workspace=Workspace(), max_speed_m_s=0.2)
+        guard = DeviceGuard("cnc", lambda: sim)
+        guard.open()
+        methods = cnc_methods(guard, workspace=Workspace(), max_speed_m_s=0.2)
+        with local_node(methods, topic="cnc", registry=reg.address):
+            cnc = _cnc(reg.address)
+            cnc.connect()
+            cnc.home()
+            cnc.move_to([0.2, 0.3, -0.1])
+        # the node went away and came back on another port: the backend finds it again
+        with local_node(methods, topic="cnc", registry=reg.address):
+            np.testing.assert_allclose(cnc.get_position(), [0.2, 0.3, -0.1])
+        cnc.close()
+        guard.close()

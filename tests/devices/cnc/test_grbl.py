@@ -1,0 +1,378 @@
+"""Tests of the grbl CNC driver: exact bytes (fake_serial), the fake grbl (socket, pty), faults."""
+
+from __future__ import annotations
+
+import collections
+import re
+import time
+
+import numpy as np
+import pytest
+
+from leafprobe.clock import SimClock
+from leafprobe.config import RigConfig, SerialBackend
+from leafprobe.devices.cnc.base import CNC
+from leafprobe.devices.cnc.grbl import GrblCNC, estimate_move_time, parse_status
+from leafprobe.errors import (
+    DeviceNotConnectedError,
+    DeviceTimeoutError,
+    FirmwareError,
+    LeafprobeError,
+    PositionLostError,
+    WorkspaceLimitError,
+)
+from leafprobe.geometry import Workspace
+from leafprobe.sim.firmware import FakeGrbl, FaultConfig, serve_firmware
+from leafprobe.testing import fake_serial
+
+UPPER = np.array([0.75, 0.75, 0.0])  # world position of grbl's machine zero (default workspace)
+BANNER = b"Grbl 1.1h ['$' for help]\r\n"
+SETTINGS = {100: 40.0, 101: 40.0, 102: 188.976, 110: 8000.0, 111: 8000.0, 112: 500.0, 120: 500.0,
+            121: 500.0, 122: 50.0, 130: 750.0, 131: 750.0, 132: 315.0, 20: 1, 22: 1, 24: 25.0, 25: 750.0, 27: 1.0}
+
+
+# ------------------------------------------------------------------------------ pure functions
+def test_parse_status_by_key_in_any_order():
+    s = parse_status("<Idle|MPos:-1.000,-2.500,-0.125|FS:0,0|WCO:0.000,0.000,0.000>")
+    assert s.state == "Idle" and s.substate is None
+    np.testing.assert_array_equal(s.mpos, [-1.0, -2.5, -0.125])
+    assert s.fields["FS"] == "0,0"
+    s = parse_status("<Hold:0|Bf:15,128|WPos:1.000,2.000,3.000|Pn:XZ>")
+    assert (s.state, s.substate) == ("Hold", 0)
+    assert s.mpos is None and s.fields["Pn"] == "XZ" and s.fields["Bf"] == "15,128"
+    assert s.machine_position() is None  # no WCO seen yet
+    np.testing.assert_array_equal(s.machine_position(np.array([10.0, 10.0, 10.0])), [11.0, 12.0, 13.0])
+
+
+@pytest.mark.parametrize(
+    "line",
+    ["<Idle|MPos:1.000,2.000>", "<Walking|MPos:0.000,0.000,0.000>", "Idle|MPos:0.000,0.000,0.000",
+     "<Idle|MPos:0.0X0,0.000,0.000>", "<Idle|FS:0,0>", "<Idle|MPos:0.000,0.000,0.000|MPos:0.000,0.000,0.000>"],
+)
+def test_parse_status_refuses_malformed_reports(line):
+    with pytest.raises(ValueError):
+        parse_status(line)
+
+
+def test_estimate_move_time_trapezoid_and_triangle():
+    rates, accels = [8000.0, 8000.0, 500.0], [500.0, 500.0, 50.0]
+    # 100 mm along x at 100 mm/s with 500 mm/s^2: 100/100 + 100/500 = 1.2 s
+    assert estimate_move_time([0, 0, 0], [100, 0, 0], 6000.0, rates, accels) == pytest.approx(1.2)
+    # 1 mm: never reaches the feed, triangle 2 sqrt(L/a)
+    assert estimate_move_time([0, 0, 0], [1, 0, 0], 6000.0, rates, accels) == pytest.approx(2 * np.sqrt(1 / 500))
+    # z is limited by its own max rate (500 mm/min) whatever the feed
+    assert estimate_move_time([0, 0, 0], [0, 0, -100], 6000.0, rates, accels) == pytest.approx(100 / (500 / 60) + (500 / 60) / 50)
+    assert estimate_move_time([1, 2, 3], [1, 2, 3], 6000.0, rates, accels) == 0.0
+
+
+# --------------------------------------------------------------------- exact bytes, fake_serial
+class ScriptedGrbl:
+    """The few grbl replies the framing tests need (the protocol lives in the test)."""
+
+    def __init__(self, *, ack_on_poll: bool = False) -> None:
+        self.pos = np.zeros(3)
+        self.state = "Alarm"
+        self.ack_on_poll = ack_on_poll
+        self.unacked: collections.deque[int] = collections.deque()
+        self.max_unacked = 0
+        self.max_lines_in_flight = 0
+
+    def status(self) -> bytes:
+        state = "Run" if self.unacked else self.state
+        return f"<{state}|MPos:{self.pos[0]:.3f},{self.pos[1]:.3f},{self.pos[2]:.3f}|FS:0,0>\r\n".encode()
+
+    def __call__(self, data: bytes) -> bytes | None:
+        if data == b"\x18":
+            return BANNER + b"[MSG:'$H'|'$X' to unlock]\r\n"
+        if data == b"!":
+            self.state = "Hold:0"
+            return None
+        if data == b"?":
+            out = b""
+            if self.ack_on_poll and self.unacked:
+                self.unacked.popleft()
+                out += b"ok\r\n"
+            return out + self.status()
+        line = data.decode().strip()
+        if line == "$G":
+            return b"[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\nok\r\n"
+        if line == "$$":
+            return b"".join(f"${k}={v:.3f}\r\n".encode() for k, v in SETTINGS.items()) + b"ok\r\n"
+        if line == "$I":
+            return b"[VER:1.1h.20190825:]\r\n[OPT:V,15,128]\r\nok\r\n"
+        if line == "$H":
+            self.state, self.pos = "Idle", np.array([-1.0, -1.0, -1.0])
+            return b"ok\r\n"
+        m = re.fullmatch(r"G53 G1 X(\S+) Y(\S+) Z(\S+) F\S+", line)
+        if m:
+            self.pos = np.array([float(v) for v in m.groups()])
+        if self.ack_on_poll:
+            self.unacked.append(len(data))
+            self.max_unacked = max(self.max_unacked, sum(self.unacked))
+            self.max_lines_in_flight = max(self.max_lines_in_flight, len(self.unacked))
+            return None
+        return b"ok\r\n"
+
+
+def _scripted_cnc(grbl: ScriptedGrbl, **kwargs) -> tuple[GrblCNC, object]:
+    ser = fake_serial(on_write=grbl, read_timeout=0.0)
+    cnc = GrblCNC("FAKE", clock=SimClock(), timeout_s=0.2, serial_factory=lambda *a, **k: ser, **kwargs)
+    return cnc, ser
+
+
+def _writes(ser) -> list[bytes]:
+    return [c.args[0] for c in ser.write.call_args_list]
+
+
+def test_connect_home_move_exact_bytes():
+    grbl = ScriptedGrbl()
+    cnc, ser = _scripted_cnc(grbl)
+    assert isinstance(cnc, CNC)
+    cnc.connect()
+    assert _writes(ser) == [b"\x18", b"$G\n", b"$$\n", b"$I\n"]
+    assert cnc.settings[110] == 8000.0 and cnc.rx_buffer_bytes == 127
+    ser.write.reset_mock()
+    cnc.home()
+    assert _writes(ser) == [b"\x18", b"$G\n", b"$H\n", b"G21 G90\n", b"?", b"?"]
+    np.testing.assert_allclose(cnc.get_position(), UPPER - 0.001)
+    ser.write.reset_mock()
+    cnc.move_to([0.3, 0.4, -0.1], speed=0.05)  # m, m/s -> mm (machine, G53), mm/min
+    assert _writes(ser) == [b"G53 G1 X-450.000 Y-350.000 Z-100.000 F3000\n", b"G4 P0\n", b"?", b"?"]
+    np.testing.assert_allclose(cnc.get_position(), [0.3, 0.4, -0.1])
+
+
+def test_streaming_keeps_unacknowledged_bytes_within_the_rx_buffer():
+    grbl = ScriptedGrbl(ack_on_poll=True)
+    cnc, ser = _scripted_cnc(grbl, poll_interval_s=0.01)
+    cnc.settings = dict(SETTINGS)
+    cnc._connected = True  # skip the connect handshake: this grbl only acks on '?'
+    cnc._open()
+    cnc._homed = True
+    grbl.state = "Idle"
+    path = np.array([[0.75 - 0.001 * i, 0.749, -0.001] for i in range(12)])
+    cnc.travel(path, speed=0.05)
+    lines = [w for w in _writes(ser) if w.startswith(b"G53")]
+    assert len(lines) == 12
+    assert lines[0] == b"G53 G1 X0.000 Y-1.000 Z-1.000 F3000\n"
+    assert lines[11] == b"G53 G1 X-11.000 Y-1.000 Z-1.000 F3000\n"
+    assert grbl.max_unacked <= 127
+    assert grbl.max_lines_in_flight >= 3  # several lines in grbl's buffer at once: streaming
+
+
+def test_refusals_happen_before_any_byte_is_sent():
+    grbl = ScriptedGrbl()
+    cnc, ser = _scripted_cnc(grbl)
+    with pytest.raises(DeviceNotConnectedError, match="connect"):
+        cnc.move_to([0.1, 0.1, -0.1])
+    cnc.connect()
+    ser.write.reset_mock()
+    with pytest.raises(PositionLostError, match="home"):
+        cnc.move_to([0.1, 0.1, -0.1])  # not homed
+    assert _writes(ser) == []
+    cnc.home()
+    ser.write.reset_mock()
+    with pytest.raises(WorkspaceLimitError, match="outside the workspace"):
+        cnc.move_to([0.8, 0.1, -0.1])
+    with pytest.raises(WorkspaceLimitError, match="point 1"):
+        cnc.travel([[0.1, 0.1, -0.1], [0.1, 0.1, 0.05]])
+    with pytest.raises(WorkspaceLimitError, match="speed"):
+        cnc.move_to([0.1, 0.1, -0.1], speed=0.2)  # 12000 mm/min > $110
+    with pytest.raises(WorkspaceLimitError, match="speed"):
+        cnc.move_to([0.1, 0.1, -0.1], speed=-1.0)
+    with pytest.raises(WorkspaceLimitError):
+        cnc.move_to([np.nan, 0.1, -0.1])
+    assert _writes(ser) == []
+
+
+def test_host_soft_limits_use_grbl_travel():
+    # a workspace larger than grbl's travel ($130 = 750 mm): refused on the host, not by ALARM:2
+    grbl = ScriptedGrbl()
+    ws = Workspace((-0.2, 0.75), (0.0, 0.75), (-0.315, 0.0))
+    cnc, ser = _scripted_cnc(grbl, workspace=ws)
+    cnc.connect()
+    cnc.home()
+    ser.write.reset_mock()
+    with pytest.raises(WorkspaceLimitError, match=r"grbl's travel"):
+        cnc.move_to([-0.1, 0.1, -0.1])
+    assert _writes(ser) == []
+
+
+@pytest.mark.parametrize(
+    "reply, message",
+    [(b"ALARM:1\r\n[MSG:Reset to continue]\r\n", "alarm 1"), (b"error:9\r\n", "error:9"), (BANNER, "reset")],
+)
+def test_alarm_error_9_and_banner_mean_position_lost(reply, message):
+    grbl = ScriptedGrbl()
+    cnc, ser = _scripted_cnc(grbl)
+    cnc.connect()
+    cnc.home()
+
+    def on_write(data: bytes) -> bytes | None:
+        return reply if data.startswith(b"G53") else grbl(data)
+
+    cnc._ser = fake_serial(on_write=on_write, read_timeout=0.0)
+    with pytest.raises(PositionLostError, match=message):
+        cnc.move_to([0.3, 0.3, -0.1])
+    assert not cnc.is_homed
+    with pytest.raises(PositionLostError, match="home"):
+        cnc.get_position()
+
+
+def test_error_replies_are_retried_then_raised_as_firmware_errors():
+    grbl = ScriptedGrbl()
+    cnc, ser = _scripted_cnc(grbl, retries=1)
+    cnc.connect()
+    cnc.home()
+
+    def on_write(data: bytes) -> bytes | None:
+        return b"error:20\r\n" if data.startswith(b"G53") else grbl(data)
+
+    cnc._ser = fake_serial(on_write=on_write, read_timeout=0.0)
+    with pytest.raises(FirmwareError, match="error:20") as info:
+        cnc.move_to([0.3, 0.3, -0.1])
+    assert info.value.code == 20
+    moves = [c.args[0] for c in cnc._ser.write.call_args_list if c.args[0].startswith(b"G53")]
+    assert len(moves) == 2  # an absolute move is idempotent: retried once
+    assert cnc.is_homed  # an error reply does not lose the position
+
+
+def test_from_config():
+    rig = RigConfig(cnc=SerialBackend(port="socket://127.0.0.1:1", timeout_s=0.5), speed_m_s=0.02)
+    cnc = GrblCNC.from_config(rig.cnc, rig)
+    assert cnc.port == "socket://127.0.0.1:1" and cnc.timeout_s == 0.5 and cnc.speed_m_s == 0.02
+    np.testing.assert_array_equal(cnc.machine_origin_m, [0.75, 0.75, 0.0])
+
+
+# ------------------------------------------------------------------------- against the fake
+@pytest.fixture
+def rig():
+    clock = SimClock()
+    sim = FakeGrbl(clock=clock)
+    with serve_firmware(sim) as server:
+        cnc = GrblCNC(server.url, clock=clock, timeout_s=0.05, read_timeout_s=0.005)
+        cnc.connect()
+        yield cnc, sim, server
+        cnc.close()
+
+
+def _truth(sim: FakeGrbl) -> np.ndarray:
+    return UPPER + sim.true_position_mm / 1000.0
+
+
+def test_home_move_travel_against_the_fake(rig):
+    cnc, sim, _ = rig
+    assert sim.state == "Alarm"  # homing enabled: grbl boots locked
+    cnc.home()
+    np.testing.assert_allclose(_truth(sim), UPPER - 0.001, atol=1e-6)
+    cnc.move_to([0.3, 0.4, -0.1])
+    np.testing.assert_allclose(_truth(sim), [0.3, 0.4, -0.1], atol=1e-5)
+    t0 = sim.clock.time()
+    path = np.array([[0.1, 0.1, -0.1], [0.2, 0.1, -0.1], [0.3, 0.2, -0.05]])
+    cnc.travel(path)
+    np.testing.assert_allclose(_truth(sim), path[-1], atol=1e-5)
+    np.testing.assert_allclose(cnc.get_position(), path[-1], atol=1e-5)
+    # the simulated motion took at least the time of the path at 50 mm/s
+    length_mm = 1000 * (np.linalg.norm(path[0] - [0.3, 0.4, -0.1]) + np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+    assert sim.clock.time() - t0 >= length_mm / 50.0
+
+
+def test_injected_alarm_reset_and_disconnect_need_rehoming(rig):
+    cnc, sim, server = rig
+    cnc.home()
+    for event, message in (("alarm", "alarm 1"), ("reset", "reset|Alarm"), ("disconnect", "connection")):
+        sim.inject(event)
+        with pytest.raises(PositionLostError, match=message):
+            cnc.move_to([0.2, 0.2, -0.1])
+        assert not cnc.is_homed
+        cnc.home()  # recovers, reconnecting after the disconnect
+        cnc.move_to([0.2, 0.2, -0.1])
+        np.testing.assert_allclose(_truth(sim), [0.2, 0.2, -0.1], atol=1e-5)
+    assert server.connections == 2
+
+
+def test_reboot_loses_position_until_homed(rig):
+    cnc, sim, _ = rig
+    cnc.home()
+    cnc.move_to([0.3, 0.3, -0.2])
+    sim.inject("reset")  # grbl now believes it is at 0 while the machine is elsewhere
+    assert np.any(np.abs(sim.reported_position_mm - sim.true_position_mm) > 1)
+    with pytest.raises(PositionLostError):
+        cnc.get_position()
+    cnc.home()
+    np.testing.assert_allclose(cnc.get_position(), _truth(sim), atol=1e-5)
+
+
+def test_stop_is_feed_hold_then_soft_reset(rig):
+    cnc, sim, _ = rig
+    cnc.home()
+    resets = sim.resets
+    cnc.stop()
+    for _ in range(200):  # the reset byte is handled by the simulator's reader thread
+        if sim.resets == resets + 1:
+            break
+        time.sleep(0.005)
+    assert sim.resets == resets + 1
+    assert not cnc.is_homed
+    with pytest.raises(PositionLostError):
+        cnc.move_to([0.2, 0.2, -0.1])
+
+
+def test_driver_over_a_pty():
+    clock = SimClock()
+    sim = FakeGrbl(clock=clock)
+    with serve_firmware(sim, pty=True) as server:
+        assert server.url.startswith("/dev/")
+        with GrblCNC(server.url, clock=clock, timeout_s=0.1) as cnc:
+            cnc.home()
+            cnc.move_to([0.5, 0.25, -0.3])
+            np.testing.assert_allclose(_truth(sim), [0.5, 0.25, -0.3], atol=1e-5)
+
+
+# --------------------------------------------------------------------------------- the faults
+FAULT_STATS: dict = {}
+
+
+def test_faults_at_5_percent_over_1000_commands_never_report_a_wrong_position():
+    clock = SimClock()
+    sim = FakeGrbl(clock=clock)
+    rng = np.random.default_rng(0)
+    lo, hi = np.array([0.0, 0.0, -0.315]), np.array([0.75, 0.75, 0.0])
+    outcomes: collections.Counter = collections.Counter()
+    with serve_firmware(sim) as server:
+        cnc = GrblCNC(server.url, clock=clock, timeout_s=0.02, read_timeout_s=0.005)
+        cnc.connect()
+        cnc.home()
+        sim.faults.reconfigure(FaultConfig(rate=0.05, seed=1, delay_s=0.005))
+        for _ in range(1000):
+            op = rng.choice(["move", "move", "travel", "position"]) if cnc.is_homed else "home"
+            try:
+                if op == "move":
+                    target = rng.uniform(lo, hi)
+                    cnc.move_to(target)
+                    np.testing.assert_allclose(_truth(sim), target, atol=2e-5)
+                elif op == "travel":
+                    path = rng.uniform(lo, hi, size=(int(rng.integers(2, 8)), 3))
+                    cnc.travel(path)
+                    np.testing.assert_allclose(_truth(sim), path[-1], atol=2e-5)
+                elif op == "position":
+                    np.testing.assert_allclose(cnc.get_position(), _truth(sim), atol=2e-5)
+                else:
+                    cnc.home()
+                outcomes[(str(op), "ok")] += 1
+            except (PositionLostError, DeviceTimeoutError, FirmwareError) as err:
+                outcomes[(str(op), type(err).__name__)] += 1
+                if isinstance(err, PositionLostError):
+                    assert not cnc.is_homed
+                elif cnc.is_homed:
+                    # after any other failure the position, if reported, is the true one
+                    try:
+                        np.testing.assert_allclose(cnc.get_position(), _truth(sim), atol=2e-5)
+                    except LeafprobeError:
+                        pass
+        cnc.close()
+    FAULT_STATS.update(outcomes)
+    FAULT_STATS["faults"] = dict(sim.faults.counts)
+    print("grbl fault test:", dict(outcomes), "injected:", dict(sim.faults.counts))
+    assert sum(outcomes.values()) == 1000
+    assert sum(v for (op, res), v in outcomes.items() if res == "ok") > 600
+    assert sum(sim.faults.counts.values()) > 300  # faults really happened

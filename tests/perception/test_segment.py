@@ -1,0 +1,172 @@
+"""The segment stage: core on a hand-made carved plant, the runner's files, bad input, and the
+real Chenopodium scan (picture in tests/artifacts/segment_chenopodium-20250729.png)."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from leafprobe.config import ReconstructParams, SegmentParams
+from leafprobe.errors import FilesetMissingError, InputDataError
+from leafprobe.io import encode_point_cloud, read_json, read_point_cloud
+from leafprobe.perception._evaluate import match_leaves
+from leafprobe.perception._segment import segment, segment_points
+from leafprobe.store import open_scan
+
+from leafclouds import carved_plant, stem
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def _truth(leaves):
+    return [{"id": i, "centroid_m": c.tolist(), "normal": n.tolist(), "area_m2": a} for i, (c, n, a) in enumerate(leaves)]
+
+
+def test_hand_made_carved_plant_every_leaf_found():
+    p, lab, _, leaves = carved_plant(6, seed=5)
+    res = segment_points(p, voxel_m=0.001)
+    m = match_leaves(res.leaves, _truth(leaves), min_area_m2=0)
+    assert m["leaves_found"] == 6 and m["matched"] == 6
+    assert m["centroid_error_mm_max"] < 3.0
+    assert m["normal_error_deg_max"] < 3.0
+    assert (res.label == lab).mean() > 0.9
+    # instances are consistent with labels and ids
+    assert set(np.unique(res.instance[res.label == 1])) == set(range(6))
+    assert (res.instance[res.label == 0] == -1).all()
+    assert res.warnings == []
+
+
+def test_rules_classifier_also_works():
+    p, _, _, leaves = carved_plant(4, seed=6)
+    res = segment_points(p, voxel_m=0.001, params=SegmentParams(classifier="rules"))
+    assert match_leaves(res.leaves, _truth(leaves), min_area_m2=0)["matched"] == 4
+
+
+def test_empty_and_stem_only_give_zero_leaves_and_a_warning(caplog):
+    with caplog.at_level(logging.WARNING, logger="leafprobe.perception._segment"):
+        res = segment_points(np.zeros((0, 3)))
+    assert res.leaves == [] and "empty" in res.warnings[0] and "empty" in caplog.text
+    rng = np.random.default_rng(0)
+    rod = stem([0.375, 0.35, -0.3], [0.375, 0.35, -0.15], 0.002, rng=rng)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="leafprobe.perception._segment"):
+        res = segment_points(rod, voxel_m=0.001)
+    assert res.leaves == [] and len(res.warnings) == 1 and "zero leaves" in caplog.text
+    assert (res.instance == -1).all() and len(res.label) == len(rod)
+    res = segment_points(rod[:10])
+    assert res.leaves == [] and "only 10 points" in res.warnings[0]
+
+
+def test_bad_arrays_are_refused():
+    with pytest.raises(InputDataError, match=r"\(N, 3\)"):
+        segment_points(np.zeros((10, 2)))
+    with pytest.raises(InputDataError, match="NaN"):
+        segment_points(np.full((100, 3), np.nan))
+
+
+def _cloud_scan(tmp_path, points):
+    scan = open_scan(tmp_path / "db" / "s", create=True)
+    with scan.write_fileset("pointcloud", metadata={"voxel_mm": 1.0}) as w:
+        w.write_raw("PointCloud", encode_point_cloud(points), "ply")
+    return scan
+
+
+def test_runner_writes_leaves_json_and_labelled_ply(tmp_path):
+    p, _, _, _ = carved_plant(3, seed=7)
+    scan = _cloud_scan(tmp_path, p)
+    ticks = []
+    summary = segment(scan, SegmentParams(), progress=lambda d, t: ticks.append((d, t)))
+    assert ticks[-1] == (3, 3)
+    assert summary["leaves"] == 3 and summary["points"] == len(p)
+    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    assert isinstance(leaves, list) and [leaf["id"] for leaf in leaves] == [0, 1, 2]
+    for leaf in leaves:
+        assert {"id", "centroid_m", "normal", "area_m2", "points", "flatness", "flags"} <= set(leaf)
+        assert np.linalg.norm(leaf["normal"]) == pytest.approx(1.0)
+    seg = read_point_cloud(scan.get_fileset("leaves").get_file("segmented"))
+    np.testing.assert_allclose(seg["points"], p, atol=1e-6)  # float32 mm
+    assert set(np.unique(seg["label"])) == {0, 1}
+    assert (seg["instance"][seg["label"] == 0] == -1).all()
+    for leaf in leaves:
+        assert (seg["instance"] == leaf["id"]).sum() == leaf["points"]
+
+
+def test_runner_stem_only_and_missing_cloud(tmp_path):
+    rod = stem([0, 0, -0.3], [0, 0, -0.15], 0.002, rng=np.random.default_rng(1))
+    scan = _cloud_scan(tmp_path, rod)
+    summary = segment(scan, SegmentParams())
+    assert summary["leaves"] == 0 and summary["warnings"]
+    assert read_json(scan.get_fileset("leaves").get_file("leaves")) == []
+    empty = open_scan(tmp_path / "db" / "e", create=True)
+    with pytest.raises(FilesetMissingError, match="reconstruct"):
+        segment(empty, SegmentParams())
+
+
+def save_segmentation_picture(scan, out: Path, title: str) -> None:
+    """Three orthographic views, points coloured by leaf, centroids and normals (15 mm arrows)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    seg = read_point_cloud(scan.get_fileset("leaves").get_file("segmented"))
+    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    p, inst = seg["points"] * 1000, seg["instance"]
+    fig, axes = plt.subplots(1, 3, figsize=(18, 6.5))
+    cmap = plt.get_cmap("tab10")
+    for ax, (i, j, name) in zip(axes, [(0, 1, "top (x, y)"), (0, 2, "front (x, z)"), (1, 2, "side (y, z)")]):
+        o = inst < 0
+        ax.scatter(p[o, i], p[o, j], s=1, c="0.65")
+        for k in range(int(inst.max()) + 1):
+            m = inst == k
+            ax.scatter(p[m, i], p[m, j], s=1, color=cmap(k % 10))
+        for leaf in leaves:
+            c = np.array(leaf["centroid_m"]) * 1000
+            n = np.array(leaf["normal"]) * 15
+            ax.plot(c[i], c[j], "k+", ms=9)
+            ax.annotate("", xy=(c[i] + n[i], c[j] + n[j]), xytext=(c[i], c[j]),
+                        arrowprops=dict(arrowstyle="->", color="k"))
+            ax.text(c[i], c[j], f" {leaf['id']}", fontsize=11, weight="bold")
+        ax.set_aspect("equal")
+        ax.set_title(f"{name}, mm")
+    fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
+def test_real_chenopodium_leaves_and_picture(shared_data, tmp_path):
+    """The real scan (COLMAP cameras of tests/perception/data, images at half size): the leaves a
+    person sees in the reconstruction are found, on the plant, facing up or out."""
+    from leafprobe.perception._reconstruct import CAMERAS_NAME, reconstruct
+    from leafprobe.store import CAMERAS, Database
+
+    Database(tmp_path / "db", create=True)
+    shutil.copytree(shared_data / "chenopodium-20250729", tmp_path / "db" / "cheno")
+    scan = open_scan(tmp_path / "db" / "cheno")
+    with scan.write_fileset(CAMERAS) as fs:
+        fs.write_raw(CAMERAS_NAME, (DATA / "chenopodium_cameras.json").read_bytes(), "json")
+    reconstruct(scan, ReconstructParams(image_scale=0.5), poses="cameras")
+    summary = segment(scan, SegmentParams())
+    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    lines = [f"{leaf['id']}: centroid {np.round(np.array(leaf['centroid_m']) * 1000, 1).tolist()} mm, "
+             f"normal {np.round(leaf['normal'], 2).tolist()}, {leaf['area_m2'] * 1e4:.1f} cm2, {leaf['flags']}"
+             for leaf in leaves]
+    save_segmentation_picture(scan, ARTIFACTS / "segment_chenopodium-20250729.png",
+                              f"chenopodium-20250729: {summary['leaves']} leaves in {summary['points']} points")
+    (ARTIFACTS / "segment_chenopodium-20250729.txt").write_text("\n".join(lines) + "\n")
+    big = [leaf for leaf in leaves if leaf["area_m2"] >= 4e-4]
+    assert len(big) >= 3, lines
+    cloud = read_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud"))["points"]
+    lo, hi = cloud.min(axis=0), cloud.max(axis=0)
+    for leaf in leaves:
+        c = np.array(leaf["centroid_m"])
+        assert np.all(c >= lo) and np.all(c <= hi)
+        assert np.min(np.linalg.norm(cloud - c, axis=1)) < 0.004  # on the leaf, not in the air
+        assert leaf["normal"][2] > -0.25
