@@ -17,7 +17,9 @@ Figures:
   two scans' COLMAP intrinsics.
 
 ``--cache DIR`` keeps and reuses the COLMAP models (then the times are those of the first run,
-read back from DIR/times.json).
+read back from DIR/times.json). ``cpu_s`` is the process CPU time over all threads: on a shared
+machine ``cpu_s / 2`` estimates the wall time on an idle 2-core one (the mapper is partly
+single-threaded, so it is a lower bound).
 """
 
 from __future__ import annotations
@@ -92,6 +94,7 @@ def run(args: list[str]) -> dict:
             "excluded": int(res.excluded.sum()),
             "seconds": _timed(cache, "c29", res.seconds, res.reused),
             "steps_s": {k: round(v, 2) for k, v in res.timings.items()},
+            "cpu_s": _timed(cache, "c29_cpu", res.timings.get("cpu", float("nan")), res.reused),
             "reused_model": res.reused,
             "residual_mm": _stats(res.residuals_m),
             "points": res.points,
@@ -153,6 +156,7 @@ def run(args: list[str]) -> dict:
                 "registered": int(resr.registered.sum()),
                 "excluded_over_5mm": int(resr.excluded.sum()),
                 "seconds": _timed(cache, "romi", resr.seconds, resr.reused),
+                "cpu_s": _timed(cache, "romi_cpu", resr.timings.get("cpu", float("nan")), resr.reused),
                 "residual_mm": _stats(resr.residuals_m),
                 "reprojection_px": resr.reprojection_error_px,
                 "fx": resr.intrinsics.fx,

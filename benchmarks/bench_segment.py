@@ -13,8 +13,9 @@ Figures:
   ``f1`` (sums over plants), median and max centroid (mm) and normal (deg) errors over all counted
   matches; per-plant F1. Goals: F1 >= 0.95, centroid median <= 2 mm, normal median <= 8 deg.
   The classifier was trained on seeds 100-103 (``scripts/train_leaf_classifier.py``), not these.
-- ``speed``: :func:`segment_points` on a cloud of >= 100 000 points (reconstructed benchmark plants
-  side by side, 0.3 m apart): wall time (goal <= 5 s on 2 cores), best of 3.
+- ``speed``: :func:`segment_points` on a cloud of about 100 000 points (reconstructed benchmark
+  plants side by side, 0.3 m apart): wall time (goal <= 5 s on 2 cores) and process CPU time
+  (both threads), best of 3.
 - ``romi_virtual_plant``: ``../shared/data/romi-virtual_plant`` carved with its exact cameras
   (metadata ``camera``) from its ground-truth organ masks (the union of every organ mask >= 128,
   1 px dilation), segmented with the default parameters; ground truth = the 23 connected
@@ -22,7 +23,8 @@ Figures:
   (x, y, z) -> (x, -z, y)), centroid = the component vertex nearest its area centroid. The scene
   is only ~10 units (mm for ROMI) wide, its largest leaf 16 units^2: it is scaled 10 x (a 10 cm
   rosette) so that the physical parameters apply, carved at 0.15 units (pixel footprint ~0.23
-  units); leaf count and centroid errors (in scene units; match within 1.5 units) are reported.
+  units); leaf count and centroid errors (in scene units; match within 1.5 units) are reported,
+  with the default parameters and with ``leaf_threshold = 0.5``.
 
 ``--workdir DIR`` keeps the simulated scans and reconstructions for reuse (the timings of scan and
 reconstruct are then not re-measured).
@@ -91,19 +93,24 @@ def _pooled(rows: list[dict]) -> dict:
 
 
 def _speed(clouds: list[np.ndarray], target: int = 100_000) -> dict:
+    # largest clouds first while they fit under the target, then the smallest that reaches it
     parts, n = [], 0
-    for i, c in enumerate(clouds * 4):
-        parts.append(c + [0.3 * i, 0.0, 0.0])
+    pool = sorted(clouds, key=len, reverse=True)
+    while n < target and pool:
+        fit = [c for c in pool if n + len(c) <= target]
+        c = fit[0] if fit else min(pool, key=len)
+        pool = [q for q in pool if q is not c]
+        parts.append(c + [0.3 * len(parts), 0.0, 0.0])
         n += len(c)
-        if n >= target:
-            break
     cloud = np.concatenate(parts)
-    times = []
+    times, cpu = [], []
     for _ in range(3):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = segment_points(cloud, voxel_m=0.001)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     return {"points": int(len(cloud)), "seconds_best": min(times), "seconds_all": times,
+            "cpu_seconds_best": min(cpu),
             "leaves": len(res.leaves), "steps_s": {k: round(v, 3) for k, v in res.timings_s.items()}}
 
 
@@ -150,7 +157,8 @@ def _romi_leaf_truth(obj_path: Path) -> list[dict]:
     return out
 
 
-def _romi_virtual_plant(voxel_units: float = 0.15, scale: float = 10.0) -> dict:
+def _romi_virtual_plant(voxel_units: float = 0.15, scale: float = 10.0,
+                        params: SegmentParams | None = None) -> dict:
     from PIL import Image
     from scipy import ndimage
 
@@ -194,7 +202,7 @@ def _romi_virtual_plant(voxel_units: float = 0.15, scale: float = 10.0) -> dict:
     pts, _ = surface_points(occ, cr.origin_m, cr.voxel_m)
     t_carve = time.perf_counter() - t0
     t0 = time.perf_counter()
-    params = SegmentParams()
+    params = params or SegmentParams()
     res = segment_points(pts, voxel_m=voxel_m, params=params)
     t_seg = time.perf_counter() - t0
     m = match_leaves(res.leaves, truth, min_area_m2=0.0)
@@ -249,6 +257,8 @@ def run(args: list[str]) -> dict:
     if not a.skip_romi:
         try:
             out["romi_virtual_plant"] = _romi_virtual_plant()
+            # the default leaf threshold (0.35) joins the touching rosette leaves; 0.5 separates more
+            out["romi_virtual_plant_threshold_0.5"] = _romi_virtual_plant(params=SegmentParams(leaf_threshold=0.5))
         except Exception as err:  # report, do not hide the other figures
             out["romi_virtual_plant"] = {"error": f"{type(err).__name__}: {err}"}
     return out

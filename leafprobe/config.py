@@ -169,7 +169,9 @@ class AmbitDeviceConfig(_Model):
     actinic_byte: tuple[int, ...] = (4, 255)
     actinic_umol: tuple[float, ...] = (10.0, 5100.0)
     tick_factor: float = Field(0.854, gt=0, description="sample period = tick_factor / f, s")
-    json_mode: bool = Field(False, description="use the openJII JSON envelope instead of the text console")
+    json_mode: bool = Field(
+        True, description="read back through the openJII JSON envelope (it echoes the executed segments), else arrun2 blocks"
+    )
 
     @model_validator(mode="after")
     def _table(self) -> "AmbitDeviceConfig":
@@ -310,7 +312,7 @@ class SegmentParams(_Model):
     smoothing_iterations: int = Field(2, ge=0, le=20)
     leaf_threshold: float = Field(0.35, gt=0, lt=1)
     min_leaf_area_cm2: float = Field(1.0, gt=0)
-    hdbscan_max_points: int = Field(20000, ge=1000)
+    hdbscan_max_points: int = Field(12000, ge=1000)
     merge_distance_mm: float = Field(15.0, ge=0)
     merge_angle_deg: float = Field(15.0, ge=0, le=90)
     max_flatness: float = Field(0.35, gt=0, le=1)
@@ -355,6 +357,7 @@ class PlanParams(_Model):
         "capsule", description="head model on the last leg to a leaf (elsewhere: the sphere)")
     capsule_radius_m: float = Field(0.02, gt=0, description="radius of the head capsule")
     capsule_half_length_m: float = Field(0.035, ge=0, description="half length of the capsule axis (along the boresight)")
+    final_margin_m: float = Field(0.003, ge=0, description="margin to the non-target plant on the last leg")
     home_m: tuple[float, float, float] | None = Field((0.0, 0.0, 0.0), description="CNC start (and return) position; None: start at the first leaf")
     return_home: bool = True
     exact_order_max: int = Field(11, ge=1, le=13, description="largest leaf count ordered exactly")

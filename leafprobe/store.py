@@ -430,6 +430,7 @@ class Scan:
 
     def _commit(self, writer: "FilesetWriter") -> None:
         fs_id = writer.fileset_id
+        os.sync()  # the staged files are durable before anything is renamed or listed
         final = self.path / fs_id
         md_file = self.path / _METADATA_DIR / f"{fs_id}.json"
         md_dir = self.path / _METADATA_DIR / fs_id
@@ -599,7 +600,8 @@ class FilesetWriter:
 
     def set_file_metadata(self, file_id: str, metadata: dict) -> None:
         self.metadata_dir.mkdir(exist_ok=True)
-        _write_json_atomic(self.metadata_dir / f"{file_id}.json", metadata)
+        text = json.dumps(metadata, indent=4, sort_keys=True, separators=(",", ": "), default=_jsonable)
+        (self.metadata_dir / f"{file_id}.json").write_text(text, encoding="utf-8")  # synced at commit
 
     def set_metadata(self, data: dict | str, value: Any = None) -> None:
         """Fileset metadata, merged."""

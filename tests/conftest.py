@@ -79,3 +79,22 @@ def sim_reconstructed_scan(tmp_path_factory, sim_scan) -> Path:
     summary = reconstruct(open_scan(dst), ReconstructParams(voxel_mm=1.0))
     (db.parent / f"{db.name}-summary.json").write_text(json.dumps(summary))
     return dst
+
+
+@pytest.fixture(scope="session")
+def sim_segmented_scan(tmp_path_factory, sim_reconstructed_scan) -> Path:
+    """``sim_reconstructed_scan`` copied into a new database and segmented (default
+    ``SegmentParams``): adds fileset ``leaves`` (``leaves.json``, ``segmented.ply``). Returns the
+    scan folder; READ-ONLY: copy it before writing into it."""
+    import shutil
+
+    from leafprobe.config import SegmentParams
+    from leafprobe.perception import segment
+    from leafprobe.store import open_scan
+
+    db = tmp_path_factory.mktemp("sim_segmented")
+    (db / "romidb").touch()
+    dst = db / sim_reconstructed_scan.name
+    shutil.copytree(sim_reconstructed_scan, dst)
+    segment(open_scan(dst), SegmentParams())
+    return dst

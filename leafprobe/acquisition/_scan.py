@@ -268,8 +268,7 @@ def run_scan(
                         last = twin.render(pose, noise=False)
                     from leafprobe.sim.render import encode_leaf_id_png
 
-                    gt_w.write_raw(f"{shot}_leafid", encode_leaf_id_png(last.leaf_id), "png",
-                                   metadata={"shot_id": shot, "image_id": f"{shot}_rgb"})
+                    gt_w.write_raw(f"{shot}_leafid", encode_leaf_id_png(last.leaf_id), "png")
                     cameras[f"{shot}_rgb"] = {
                         "rotmat": last.pose.rotation.tolist(),
                         "tvec": (last.pose.translation * 1000.0).tolist(),

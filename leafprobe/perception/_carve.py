@@ -167,7 +167,7 @@ def _carve_dense_kernel(origin, voxel, nx, ny, nz, cams, masks, order, tolerance
 
 
 @numba.njit(parallel=True, cache=True, fastmath=True)
-def _test_blocks_kernel(ijk, n, origin, voxel, cams, masks, pyr, offsets, dims, order,
+def _test_blocks_kernel(ijk, n, origin, voxel, cams, masks, pyr, offsets, dims, p0, order,
                         tolerance, min_views):
     """Test blocks of n x n x n fine voxels (block index ijk) against the mask pyramid."""
     M = ijk.shape[0]
@@ -202,7 +202,7 @@ def _test_blocks_kernel(ijk, n, origin, voxel, cams, masks, pyr, offsets, dims, 
             b1 = int(math.floor(w + r + 0.5))
             if a0 < 0 or b0 < 0 or a1 > W - 1 or b1 > H - 1:
                 continue  # partly out of frame: cannot refute
-            p = 1
+            p = p0
             while p < P and (1 << p) < 2.0 * r + 1.0:
                 p += 1
             hp = dims[p, 0]
@@ -237,52 +237,49 @@ def _test_points_kernel(ijk, origin, voxel, cams, masks, order, tolerance, min_v
 
 
 @numba.njit(parallel=True, cache=True)
-def _pyramid_kernel(masks, pyr, offsets, dims):
+def _pyramid_kernel(masks, pyr, offsets, dims, p0):
     V = masks.shape[0]
     H = masks.shape[1]
     W = masks.shape[2]
     P = offsets.shape[0] - 1
     for v in numba.prange(V):
-        # level 1 from the full mask
-        h1 = dims[1, 0]
-        w1 = dims[1, 1]
-        for b in range(h1):
-            for a in range(w1):
-                val = 0
-                for yy in range(2 * b, min(2 * b + 2, H)):
-                    for xx in range(2 * a, min(2 * a + 2, W)):
-                        if masks[v, yy, xx] != 0:
-                            val = 1
-                pyr[v, offsets[0] + b * w1 + a] = val
-        for p in range(2, P + 1):
+        # level p0 straight from the full mask (one sequential pass, scattered writes only on
+        # foreground), then each level from the one below
+        w0 = dims[p0, 1]
+        base = offsets[p0 - 1]
+        for y in range(H):
+            row = base + (y >> p0) * w0
+            for x in range(W):
+                if masks[v, y, x] != 0:
+                    pyr[v, row + (x >> p0)] = 1
+        for p in range(p0 + 1, P + 1):
             hp = dims[p, 0]
             wp = dims[p, 1]
             hq = dims[p - 1, 0]
             wq = dims[p - 1, 1]
             src = offsets[p - 2]
             dst = offsets[p - 1]
-            for b in range(hp):
-                for a in range(wp):
-                    val = 0
-                    for yy in range(2 * b, min(2 * b + 2, hq)):
-                        for xx in range(2 * a, min(2 * a + 2, wq)):
-                            if pyr[v, src + yy * wq + xx] != 0:
-                                val = 1
-                    pyr[v, dst + b * wp + a] = val
+            for b in range(hq):
+                for a in range(wq):
+                    if pyr[v, src + b * wq + a] != 0:
+                        pyr[v, dst + (b >> 1) * wp + (a >> 1)] = 1
 
 
-def _pyramid(masks: NDArray[np.uint8], levels: int):
-    """OR-pooled masks for pooling factors 2, 4, ..., 2**levels, flattened per view."""
+def _pyramid(masks: NDArray[np.uint8], levels: int, first: int = 1):
+    """OR-pooled masks for pooling factors 2**first, ..., 2**levels, flattened per view (levels
+    below ``first`` are empty and never consulted)."""
     V, H, W = masks.shape
+    first = max(1, min(int(first), levels))
     dims = np.zeros((levels + 1, 2), dtype=np.int64)
     dims[0] = (H, W)
     for p in range(1, levels + 1):
         dims[p] = (-(-dims[p - 1, 0] // 2), -(-dims[p - 1, 1] // 2))
     sizes = dims[1:, 0] * dims[1:, 1]
+    sizes[: first - 1] = 0
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     pyr = np.zeros((V, int(offsets[-1])), dtype=np.uint8)
-    _pyramid_kernel(masks, pyr, offsets, dims)
-    return pyr, offsets, dims
+    _pyramid_kernel(masks, pyr, offsets, dims, first)
+    return pyr, offsets, dims, first
 
 
 def _view_order(n: int) -> NDArray[np.int64]:
@@ -380,7 +377,14 @@ def carve(masks: NDArray, poses: Sequence[CameraPose],
         return CarveResult(occ.view(bool), origin, float(voxel_m), int(np.prod(shape)))
 
     levels = int(coarse_levels)
-    pyr, offsets, dims = _pyramid(m, min(12, int(math.ceil(math.log2(max(H, W)))) ))
+    # the smallest footprint any block test can have sets the first pyramid level worth building
+    centres = np.array([-c[:9].reshape(3, 3).T @ c[9:12] for c in cams])
+    corners = np.array([[bbox[0, i], bbox[1, j], bbox[2, k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    far = float(np.max(np.linalg.norm(centres[:, None, :] - corners[None], axis=2)))
+    fmin = float(np.min(cams[:, 12:14]))
+    r_lo = fmin * 0.5 * voxel_m * math.sqrt(3) / max(far, 1e-6) * 1.25 + 1.0
+    first = max(1, int(math.floor(math.log2(2.0 * r_lo + 1.0))))
+    pyr, offsets, dims, first = _pyramid(m, min(12, int(math.ceil(math.log2(max(H, W))))), first)
     n = 1 << levels
     top = [-(-s // n) for s in shape]
     ijk = np.indices(top, dtype=np.int32).reshape(3, -1).T.copy()
@@ -389,8 +393,8 @@ def carve(masks: NDArray, poses: Sequence[CameraPose],
     lim = np.array(shape, dtype=np.int64)
     for level in range(levels, 0, -1):
         n = 1 << level
-        keep = _test_blocks_kernel(ijk, n, origin, float(voxel_m), cams, m, pyr, offsets, dims, order,
-                                   tolerance, min_views)
+        keep = _test_blocks_kernel(ijk, n, origin, float(voxel_m), cams, m, pyr, offsets, dims, first,
+                                   order, tolerance, min_views)
         tested += len(ijk)
         kept = ijk[keep.view(bool)]
         ijk = (kept[:, None, :] * 2 + children[None, :, :]).reshape(-1, 3)

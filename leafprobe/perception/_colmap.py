@@ -71,8 +71,9 @@ class ColmapResult:
     reprojection_error_px : float
         Mean reprojection error of the sparse model, pixels.
     timings : dict
-        Seconds per step (``extract``, ``match``, ``map``, ``align``); zeros when the model was
-        reused from ``workdir``.
+        Wall seconds per step (``extract``, ``match``, ``map``, ``align``; zeros when the model
+        was reused from ``workdir``) and ``cpu``, the process's CPU seconds over all threads (on a
+        busy machine, ``cpu / cores`` estimates the wall time on an idle one).
     pairs : int
         Image pairs matched.
     reused : bool
@@ -428,6 +429,7 @@ def colmap_cameras(
     import pycolmap
 
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     width, height = _check_inputs(images, prior_poses, camera_model)
     n = len(images)
     prior_centres = np.array([p.centre for p in prior_poses])
@@ -503,6 +505,7 @@ def colmap_cameras(
         intr = CameraIntrinsics.from_colmap({"model": cam.model.name, "width": cam.width,
                                              "height": cam.height, "params": list(cam.params)})
         timings["align"] = time.perf_counter() - ta
+        timings["cpu"] = time.process_time() - cpu0
         if progress:
             progress(total, total)
         result = ColmapResult(

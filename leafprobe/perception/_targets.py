@@ -164,7 +164,8 @@ def leaf_target(points: ArrayLike, *, plant_axis_xy: ArrayLike, cell_m: float,
         radius *= 1.5
         near = d2 <= radius**2
     # carved mid-surface: a quadric M(u, v) through both shells (trimmed least squares)
-    coef = _quadric_fit(uv, h)
+    stride = max(1, len(uv) // 4000)  # a quadric needs no more points
+    coef = _quadric_fit(uv[::stride], h[::stride])
     res = h - _quadric_eval(coef, uv)
     if near.sum() >= 6:
         upper, lower = near & (res > 0), near & (res <= 0)

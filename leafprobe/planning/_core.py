@@ -20,10 +20,10 @@ centre to the occupancy is at least ``head_radius_m + clearance_m`` (the head as
 contains it in every pan/tilt, so aiming and the sensor flip at any waypoint are safe), except on
 the final legs (P <-> S), whose end is the final standoff. There the orientation is fixed (the
 sensor angles, boresight n), the target leaf itself is excluded (occupied points within
-``target_exempt_radius_m`` of C do not count) and the margin is waived: the head, modelled as a
-capsule (``head_model="capsule"``: radius ``capsule_radius_m`` around
-``G +- capsule_half_length_m * n``) or as the sphere, must not touch any *other* part of the
-plant. Along a final leg the head moves on a straight line towards (or away from) C, so it comes
+``target_exempt_radius_m`` of C do not count) and the margin shrinks to ``final_margin_m``
+(3 mm, for reconstruction error): the head, modelled as a capsule (``head_model="capsule"``:
+radius ``capsule_radius_m`` around ``G +- capsule_half_length_m * n``) or as the sphere, keeps
+that much from every *other* part of the plant. Along a final leg the head moves on a straight line towards (or away from) C, so it comes
 closer than the clearance to the target only at its final standoff. ``min_clearance_mm`` is the
 smallest surface gap of the head model over all legs (on final legs, to the other parts).
 """
@@ -76,6 +76,7 @@ class PlannerSettings:
     head_model: str = "capsule"
     capsule_radius_m: float = 0.02
     capsule_half_length_m: float = 0.035
+    final_margin_m: float = 0.003
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True
@@ -105,7 +106,7 @@ class PlannerSettings:
             approach_lead_m=params.approach_lead_m, cone_deg=params.approach_cone_deg,
             target_exempt_radius_m=params.target_exempt_radius_m, check_step_m=params.check_step_m,
             head_model=params.final_head_model, capsule_radius_m=params.capsule_radius_m,
-            capsule_half_length_m=params.capsule_half_length_m,
+            capsule_half_length_m=params.capsule_half_length_m, final_margin_m=params.final_margin_m,
             home_m=None if params.home_m is None else tuple(params.home_m),
             return_home=params.return_home, exact_order_max=params.exact_order_max,
             speed_m_s=speed_m_s, accel_m_s2=params.accel_m_s2,
@@ -191,10 +192,10 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
                 f"the sensor pose {np.round(sg, 3).tolist()} m lies outside the CNC workspace")
     others = None if occ is None else occ.excluding(c, s.target_exempt_radius_m)
     gap = float(final_clearance(others, sg[None], n, s)[0])
-    if gap < 0:
+    if gap < s.final_margin_m:
         return ("head_collision",
-                f"at the sensor pose the head ({s.head_model}) would reach {-gap * 1000:.0f} mm into "
-                "another part of the plant")
+                f"at the sensor pose the head ({s.head_model}) would come within {gap * 1000:.0f} mm of "
+                f"another part of the plant (needs {s.final_margin_m * 1000:.0f} mm)")
     reasons = []
     z_top = float(ws.bounds[2, 1])
     for d in cone_directions(n, s.cone_deg, rings=s.cone_rings, per_ring=s.cone_per_ring):
@@ -208,7 +209,7 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
             reasons.append("head_collision")
             continue
         final = sample_curve(np.stack([pg, sg]), s.waypoints, kind="linear")
-        if np.min(final_clearance(others, densify(final, s.check_step_m), n, s)) < 0:
+        if np.min(final_clearance(others, densify(final, s.check_step_m), n, s)) < s.final_margin_m:
             reasons.append("head_collision")
             continue
         q = pg + s.approach_lead_m * d

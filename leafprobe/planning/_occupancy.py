@@ -115,28 +115,23 @@ class Occupancy:
         d = np.maximum(d - self._shrink, 0.0)
         return np.minimum(d, upper_m)
 
-    def segment_distance(self, a: ArrayLike, b: ArrayLike, *, upper_m: float = 1.0) -> NDArray[np.float64]:
+    def segment_distance(self, a: ArrayLike, b: ArrayLike, *, upper_m: float = 1.0,
+                         step_m: float = 0.0025) -> NDArray[np.float64]:
         """Distance (metres) from each straight segment ``a[i] -> b[i]`` ((N, 3) each) to the occupancy.
 
         The head as a capsule of radius r around such a segment is clear when this is >= r.
-        Capped at ``upper_m``.
+        Computed conservatively from points every ``step_m`` along each segment (every point of
+        the segment is within ``step_m / 2`` of one of them, which is subtracted). Capped at
+        ``upper_m``.
         """
         a = np.atleast_2d(np.asarray(a, dtype=float))
         b = np.atleast_2d(np.asarray(b, dtype=float))
-        out = np.full(len(a), float(upper_m))
-        if self._tree is None:
-            return out
-        mid = 0.5 * (a + b)
-        half = 0.5 * np.linalg.norm(b - a, axis=1)
-        for i in range(len(a)):
-            near = self._tree.query_ball_point(mid[i], half[i] + upper_m + self._shrink)
-            if not near:
-                continue
-            p = self.points[near]
-            d = b[i] - a[i]
-            dd = float(d @ d)
-            t = np.clip((p - a[i]) @ d / dd, 0.0, 1.0) if dd > 0 else np.zeros(len(p))
-            dist = np.linalg.norm(p - (a[i] + t[:, None] * d), axis=1)
-            out[i] = min(float(upper_m), max(0.0, float(dist.min()) - self._shrink))
-        return out
-
+        if self._tree is None or len(a) == 0:
+            return np.full(len(a), float(upper_m))
+        length = float(np.max(np.linalg.norm(b - a, axis=1)))
+        k = max(2, int(math.ceil(length / step_m)) + 1)
+        t = np.linspace(0.0, 1.0, k)
+        pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+        half_gap = 0.5 * length / (k - 1)
+        d = self.distance(pts.reshape(-1, 3), upper_m=upper_m + half_gap).reshape(len(a), k).min(axis=1)
+        return np.minimum(np.maximum(d - half_gap, 0.0), upper_m)

@@ -11,7 +11,6 @@ For an open plan (no return), set ``cost[:, 0] = 0``.
 
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

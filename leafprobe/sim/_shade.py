@@ -148,10 +148,13 @@ def shade_mesh(rgb, part_img, leaf_img, depth_img, ys, xs, prim, bu, bv, tfar, d
 
 @nb.njit(cache=True, nogil=True)
 def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy, half, floor_tex,
-                tex_scale, light_level):
-    """Intersect the free pixels' rays with the floor square and shade it."""
+                tex_scale, light_level, shadow):
+    """Intersect the free pixels' rays with the floor square and shade it (``shadow``: (n, n)
+    light factor over the square, index [x, y])."""
     H, W = part_img.shape
     m = floor_tex.shape[0] - 1
+    ns = shadow.shape[0]
+    sscale = ns / (2.0 * half)
     for y in range(H):
         for x in range(W):
             if part_img[y, x] != 0:
@@ -168,7 +171,9 @@ def shade_floor(rgb, part_img, depth_img, xn, yn, rt, centre, floor_z, plant_xy,
                 continue
             tex = floor_tex[int(math.floor(ex * tex_scale)) & m, int(math.floor(ey * tex_scale)) & m]
             r2 = (ex * ex + ey * ey) * (1.0 / 0.35**2)
-            g = light_level * (0.7 + 0.6 * tex) / (1.0 + r2)
+            si = min(max(int((ex + half) * sscale), 0), ns - 1)
+            sj = min(max(int((ey + half) * sscale), 0), ns - 1)
+            g = light_level * (0.7 + 0.6 * tex) / (1.0 + r2) * shadow[si, sj]
             rgb[y, x, 0] = g
             rgb[y, x, 1] = g
             rgb[y, x, 2] = g * 1.04

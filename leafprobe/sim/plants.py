@@ -47,7 +47,8 @@ _POT_TOP_R = 0.055
 _POT_BOTTOM_R = 0.042
 _SOIL_DEPTH = 0.012
 _DEFAULT_LEAVES = {"pilea": 9, "chenopodium": 11}
-_MAX_LEAVES = 30
+#: Most leaves each kind takes (more do not fit without contact).
+_MAX_LEAVES = {"pilea": 20, "chenopodium": 30}
 _PLANT_ATTEMPTS = 6
 _STATES = ("dark-acclimated", "light-stressed")
 
@@ -462,7 +463,8 @@ def generate_plant(
     seed : int
         Seed of the generator; the same arguments give the same plant.
     leaves : int, optional
-        Number of leaves (1 to 30); default 9 for pilea, 11 for chenopodium.
+        Number of leaves (pilea 1 to 20, chenopodium 1 to 30); default 9 for pilea, 11 for
+        chenopodium.
     center_m : (2,) tuple of float
         Plant axis (x, y) in the world frame, metres (the scan path's ``center_m``).
     base_z_m : float
@@ -478,20 +480,29 @@ def generate_plant(
     Raises
     ------
     ConfigError
-        Unknown ``kind``, a leaf count outside 1-30, or leaves that cannot be placed without
-        touching each other (after six layouts; likely beyond ~25 leaves).
+        Unknown ``kind``, a leaf count out of range, or leaves that cannot be placed without
+        touching each other (after six layouts).
+
+    Examples
+    --------
+    >>> plant = generate_plant("pilea", seed=0)
+    >>> len(plant.leaves), int(plant.face_leaf_id.max())
+    (9, 8)
+    >>> sorted({leaf.physiology["state"] for leaf in plant.leaves})
+    ['dark-acclimated', 'light-stressed']
     """
     if kind not in PLANT_KINDS:
         raise ConfigError(f"unknown plant type {kind!r}; use one of {', '.join(PLANT_KINDS)}")
     n = _DEFAULT_LEAVES[kind] if leaves is None else int(leaves)
-    if not 1 <= n <= _MAX_LEAVES:
-        raise ConfigError(f"--leaves must be between 1 and {_MAX_LEAVES}, got {leaves}")
+    if not 1 <= n <= _MAX_LEAVES[kind]:
+        raise ConfigError(f"--leaves must be between 1 and {_MAX_LEAVES[kind]} for {kind}, got {leaves}")
     center = np.array([float(center_m[0]), float(center_m[1])])
     # positions were designed for the default rim height; shift them with base_z_m
     dz = float(base_z_m) - (-0.315)
     grow = _pilea if kind == "pilea" else _chenopodium
     for attempt in range(_PLANT_ATTEMPTS):  # a crowded layout is re-drawn (deterministically)
-        rng = np.random.default_rng(np.random.SeedSequence([int(seed), PLANT_KINDS.index(kind), attempt]))
+        key = [int(seed), PLANT_KINDS.index(kind)] + ([attempt] if attempt else [])
+        rng = np.random.default_rng(np.random.SeedSequence(key))
         geo_rng, phys_rng = rng.spawn(2)
         b = _Builder()
         soil_z = _pot_and_soil(b, (center[0], center[1]), float(base_z_m), geo_rng)

@@ -5,7 +5,7 @@ pot and soil are ray-cast with embree; the floor is a textured square (1.2 m, ce
 axis) under the pot, intersected analytically; everything else is black. Leaves are green with a
 procedural texture fixed to the leaf surface (multi-scale noise plus veins), so that image features
 match between views; Lambert shading from a light above plus a little ambient and head light;
-optional Gaussian sensor noise.
+the floor carries the (fixed) shadow of the plant and pot; optional Gaussian sensor noise.
 
 Speed: the rays are cast only inside the projection of the scene's bounding box, first on a
 4-pixel grid, then at full resolution in the 4 x 4 blocks (and their neighbours) that hold a grid
@@ -43,6 +43,7 @@ _BLOCK = 4
 _FLOOR_HALF_M = 0.60
 _LEAF_TEX_PERIOD_M = 0.04
 _FLOOR_TEX_PERIOD_M = 0.40
+_SHADOW_TEXELS = 512
 
 
 @dataclass
@@ -176,8 +177,25 @@ class Renderer:
         pick = rng.integers(0, len(greens), n_leaves)
         self._leaf_colour = greens[pick] * rng.uniform(0.85, 1.15, (n_leaves, 1)).astype(np.float32)
         self._pilea = plant.kind == "pilea"
+        self._shadow = self._floor_shadow(_SHADOW_TEXELS)
         self._stem_colour = np.array([0.30, 0.36, 0.13] if self._pilea else [0.30, 0.44, 0.14], dtype=np.float32)
         self._norm_cache: dict[CameraIntrinsics, tuple[NDArray, NDArray]] = {}
+
+    def _floor_shadow(self, n: int) -> NDArray[np.float32]:
+        """Shadow of the plant and pot on the floor (the light is fixed): (n, n) light factor over
+        the floor square, index [x, y], softened over ~1 cm."""
+        from scipy.ndimage import uniform_filter
+
+        h = self.floor_half_m
+        cx, cy = self.plant.center_m
+        g = (np.arange(n, dtype=np.float64) + 0.5) / n * 2 * h - h
+        X, Y = np.meshgrid(cx + g, cy + g, indexing="ij")
+        o = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, self.plant.floor_z_m + 1e-4)])
+        d = np.broadcast_to(self.light, o.shape)
+        hit = self._scene.run(o.astype(np.float32), np.ascontiguousarray(d, dtype=np.float32)) >= 0
+        light = np.where(hit.reshape(n, n), 0.45, 1.0).astype(np.float32)
+        k = max(1, int(round(0.01 / (2 * h / n))))
+        return uniform_filter(light, size=k, mode="nearest").astype(np.float32)
 
     # ------------------------------------------------------------------------------ rays
     def _normalised(self, intr: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -306,7 +324,7 @@ class Renderer:
         light_level = np.float32(0.24 * (self.ambient + 0.75 * float(self.light[2])))
         shade_floor(rgb, part, depth, xn, yn, Rt, C, np.float32(self.plant.floor_z_m),
                     np.asarray(self.plant.center_m, dtype=np.float32), np.float32(self.floor_half_m),
-                    self._floor_tex, np.float32(1024 / _FLOOR_TEX_PERIOD_M), light_level)
+                    self._floor_tex, np.float32(1024 / _FLOOR_TEX_PERIOD_M), light_level, self._shadow)
 
         if noise_sigma > 0 and rng is None:
             raise ValueError("noise_sigma > 0 needs an rng")

@@ -148,8 +148,16 @@ def create_app(db: Database, *, scan_id: str | None = None):
         plant = view.plant
         summary = []
         if plant:
-            summary = [html.B("plant"), html.Ul([html.Li(f"{k}: {_fmt(v)}") for k, v in plant.items()
-                                                 if not isinstance(v, (dict, list))])]
+            items = [html.Li(f"{k}: {_fmt(v)}") for k, v in plant.items() if not isinstance(v, (dict, list))]
+            dist = plant.get("distribution") or {}
+            if dist.get("mean") is not None:
+                items.append(html.Li(f"stress ratio: {_fmt(dist['mean'])} ± {_fmt(dist.get('std'))}"))
+            for k, v in (plant.get("heterogeneity") or {}).items():
+                if v is not None:
+                    items.append(html.Li(f"{k.replace('_', ' ')}: {_fmt(v)}"))
+            if plant.get("outliers"):
+                items.append(html.Li("stand out: " + ", ".join(f"leaf {o['leaf_id']}" for o in plant["outliers"])))
+            summary = [html.B("plant"), html.Ul(items, id="plant-items")]
         return _cloud_figure(view, key), options, note, summary
 
     @app.callback(

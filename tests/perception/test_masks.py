@@ -67,13 +67,14 @@ def test_real_scan_masks(shared_data, scan, fraction):
     """On the real scans the mask is the plant: a few percent of the image, in one main blob."""
     from scipy import ndimage
 
-    img = np.asarray(Image.open(shared_data / scan / "images" / "00010_rgb.jpg").convert("RGB"))
-    m = plant_mask(img)
+    with Image.open(shared_data / scan / "images" / "00010_rgb.jpg") as im:
+        img = np.asarray(im.convert("RGB").reduce(2))  # half resolution: pixel sizes / 4
+    m = plant_mask(img, min_blob_px=8, max_hole_px=100)
     assert fraction[0] < m.mean() < fraction[1]
     labels, n = ndimage.label(m, structure=np.ones((3, 3)))
     sizes = np.bincount(labels.ravel())[1:]
     assert sizes.max() > 0.5 * m.sum()  # the plant (not noise) dominates
-    otsu = plant_mask(img, threshold=None)
+    otsu = plant_mask(img, threshold=None, min_blob_px=8, max_hole_px=100)
     inter = (otsu & m).sum() / max(otsu.sum(), 1)
     assert inter > 0.9  # Otsu's choice lies close to the tuned threshold
 

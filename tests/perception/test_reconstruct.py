@@ -116,7 +116,7 @@ def test_simulated_scan_accuracy_and_outputs(sim_reconstructed_scan):
     v = np.stack([mesh["vertex"][k] for k in "xyz"], axis=1) / 1000.0
     faces = np.stack(mesh["face"]["vertex_indices"])
     part = np.asarray(mesh["face"]["part"])
-    surface = sample_surface(v, faces[(part == 1) | (part == 2)], spacing_m=2e-4)  # leaves, stems
+    surface = sample_surface(v, faces[(part == 1) | (part == 2)], spacing_m=3e-4)  # leaves, stems
     d_cloud, d_gt = cloud_surface_distances(cloud["points"], surface)
     assert np.median(d_cloud) <= 1.0e-3
     assert np.median(d_gt) <= 1.5e-3

@@ -170,3 +170,13 @@ def test_real_chenopodium_leaves_and_picture(shared_data, tmp_path):
         assert np.all(c >= lo) and np.all(c <= hi)
         assert np.min(np.linalg.norm(cloud - c, axis=1)) < 0.004  # on the leaf, not in the air
         assert leaf["normal"][2] > -0.25
+
+
+def test_simulated_pilea_meets_the_goals(sim_segmented_scan):
+    """The session's simulated pilea (scan -> reconstruct -> segment): every leaf found, centroid
+    median <= 2 mm, normal median <= 8 degrees (the benchmark does this over 10 plants)."""
+    from leafprobe.perception._evaluate import evaluate
+
+    r = evaluate(open_scan(sim_segmented_scan))
+    assert r["f1"] >= 0.95, r
+    assert r["centroid_error_mm_median"] <= 2.0 and r["normal_error_deg_median"] <= 8.0, r

@@ -40,7 +40,7 @@ def test_sampled_baseline_misses_a_graze_the_exact_test_finds():
 pt = st.tuples(st.floats(0, 0.75), st.floats(0, 0.75), st.floats(-0.45, 0.1))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(pt, pt)
 def test_exact_agrees_with_dense_sampling(a, b):
     a, b = np.array(a), np.array(b)

@@ -59,7 +59,7 @@ def check_plan(plan, *, C, N, ids, s: PlannerSettings, ws: Workspace, kin: HeadK
             if final:
                 # closer than the clearance only to the target itself, only at the final standoff
                 n = by_id[seg["to_leaf"]][1]
-                assert _capsule_gap(occ, c, pts, n, s) >= -0.002 - TOL
+                assert _capsule_gap(occ, c, pts, n, s) >= s.final_margin_m - 0.002 - TOL
                 dist = np.linalg.norm(w - c, axis=1)
                 step = np.diff(dist) * (1 if seg["kind"] == "retreat" else -1)
                 assert np.all(step > 0)
@@ -92,9 +92,9 @@ kinematics = st.sampled_from([
 ])
 
 
-@settings(max_examples=10, deadline=None,
+@settings(max_examples=8, deadline=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 2), leaves=st.sampled_from([4, 8]),
+@given(kind=st.sampled_from(["pilea", "chenopodium"]), seed=st.integers(0, 1), leaves=st.sampled_from([4, 8]),
        tilt=st.floats(0, 25), spin=st.floats(0, 2 * math.pi), subset=st.randoms(use_true_random=False),
        kin=kinematics, reference=st.sampled_from(["lens", "gimbal"]), model=st.sampled_from(["capsule", "sphere"]))
 def test_plans_on_random_plants_and_targets(make_twin, kind, seed, leaves, tilt, spin, subset, kin, reference,

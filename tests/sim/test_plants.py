@@ -94,7 +94,7 @@ def test_chenopodium_properties(seed):
 
 
 @settings(max_examples=4, deadline=None)
-@given(seed=SEEDS, kind=st.sampled_from(PLANT_KINDS), leaves=st.integers(1, 16))
+@given(seed=SEEDS, kind=st.sampled_from(PLANT_KINDS), leaves=st.integers(1, 14))
 def test_leaf_count_is_respected(seed, kind, leaves):
     plant = generate_plant(kind, seed=seed, leaves=leaves)
     assert len(plant.leaves) == leaves
@@ -156,8 +156,9 @@ def test_pilea_is_peltate_chenopodium_decreases_to_tip():
 
 @pytest.mark.parametrize("kwargs, match", [
     ({"kind": "rose", "seed": 0}, "unknown plant type 'rose'"),
-    ({"kind": "pilea", "seed": 0, "leaves": 0}, "between 1 and 40"),
-    ({"kind": "pilea", "seed": 0, "leaves": 41}, "between 1 and 40"),
+    ({"kind": "pilea", "seed": 0, "leaves": 0}, "between 1 and 20 for pilea"),
+    ({"kind": "pilea", "seed": 0, "leaves": 21}, "between 1 and 20 for pilea"),
+    ({"kind": "chenopodium", "seed": 0, "leaves": 31}, "between 1 and 30 for chenopodium"),
 ])
 def test_bad_arguments(kwargs, match):
     kind = kwargs.pop("kind")

@@ -90,7 +90,8 @@ class AmbitSensor(DeviceBase):
     timeout_s : float
         Longest wait for a prompt reply, seconds; also the slack of run timeouts.
     settle_s : float
-        Pause after opening the port before flushing (the board may reboot on DTR/RTS), seconds.
+        Pause after opening the port before flushing (the board may reboot on DTR/RTS), real
+        seconds.
     clock : Clock, optional
         Time base of the run timeouts (default: wall time).
     name : str
@@ -178,10 +179,13 @@ class AmbitSensor(DeviceBase):
 
     def _close(self) -> None:
         if self._ser is not None:
-            try:
-                self._ser.close()
-            except (OSError, serial.SerialException):
-                pass
+            if str(self.port).startswith("socket://"):
+                close_in_background(self._ser)  # pyserial's socket close sleeps 0.3 s
+            else:
+                try:
+                    self._ser.close()
+                except (OSError, serial.SerialException):
+                    pass
         self._ser = None
 
     def _open(self) -> None:
@@ -197,7 +201,7 @@ class AmbitSensor(DeviceBase):
             pass
         self._ser = ser
         self._rxbuf.clear()
-        self.clock.sleep(self.settle_s)
+        time.sleep(self.settle_s)  # real time: the board boots if DTR/RTS reset it
         self._drain()
 
     def _ensure_open(self) -> None:
@@ -220,26 +224,37 @@ class AmbitSensor(DeviceBase):
         return self._identify()
 
     def _identify(self) -> str:
+        """Ask until the answer is the known identity or the same answer came twice in a row (a
+        garbled byte in an identification line must not pass for another device)."""
         last: Exception | None = None
-        for _ in range(self.retries + 1):
+        previous = None
+        for _ in range(self.retries + 2):
             try:
-                self._ensure_open()
-                self._drain()
-                if self.json_mode:
-                    self._send('{"command":"INFO"}')
-                    line = self._wait_line(lambda s: s.startswith('{"status"'), self.timeout_s)
-                    info = json.loads(line)["data"]
-                    self.identity = f"{info['device_type']} {info['device_name']} FW:{info['firmware_version']} id:{info['device_id']}"
-                else:
-                    self._send("hello")
-                    line = self._wait_line(lambda s: _HELLO.fullmatch(s) is not None, self.timeout_s)
-                    self.identity = line
-                return self.identity
+                answer = self._ask_identity()
             except (DeviceTimeoutError, ValueError, KeyError, TypeError) as err:
-                last = err
+                last, previous = err, None
+                continue
             except DeviceError as err:  # lost link: reopen on the next attempt
-                last = err
+                last, previous = err, None
+                continue
+            if answer == self.identity or answer == previous:
+                self.identity = answer
+                return answer
+            previous = answer
+            last = DeviceTimeoutError("the answers did not agree")
         raise DeviceTimeoutError(f"{self.name}: the Ambit on {self.port} does not identify itself ({last})")
+
+    def _ask_identity(self) -> str:
+        """One identification exchange (``hello`` or ``INFO``)."""
+        self._ensure_open()
+        self._drain()
+        if self.json_mode:
+            self._send('{"command":"INFO"}')
+            line = self._wait_line(lambda s: s.startswith('{"status"'), self.timeout_s)
+            info = json.loads(line)["data"]
+            return f"{info['device_type']} {info['device_name']} FW:{info['firmware_version']} id:{info['device_id']}"
+        self._send("hello")
+        return self._wait_line(lambda s: _HELLO.fullmatch(s) is not None, self.timeout_s)
 
     @require_connected
     def run(self, protocol: "FluorescenceProtocol") -> "Trace":

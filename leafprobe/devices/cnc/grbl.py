@@ -32,8 +32,10 @@ What the driver does (``../shared/reference/robotics.md`` §3, §10):
 
 from __future__ import annotations
 
+import functools
 import math
 import re
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -223,6 +225,17 @@ def estimate_move_time(
     return length / v + v / a
 
 
+def _exclusive(method):
+    """One command at a time; :meth:`GrblCNC.stop` may still interrupt from another thread."""
+
+    @functools.wraps(method)
+    def wrapper(self: "GrblCNC", *args, **kwargs):
+        with self._busy:
+            return method(self, *args, **kwargs)
+
+    return wrapper
+
+
 class _Desync(Exception):
     """The line stream is out of step (a lost, delayed or garbled line): re-synchronise."""
 
@@ -316,6 +329,8 @@ class GrblCNC(DeviceBase):
         self.settings: dict[int, float] = {}
         #: Usable RX buffer for character counting, bytes.
         self.rx_buffer_bytes = 127
+        self._busy = threading.Lock()
+        self._stop_requested = False
         #: Every line written, for tests and debugging (real-time bytes excluded).
         self.sent_lines: list[str] = []
 
@@ -372,14 +387,18 @@ class GrblCNC(DeviceBase):
 
     def _close(self) -> None:
         if self._ser is not None:
-            try:
-                self._ser.close()
-            except (OSError, serial.SerialException):
-                pass
+            if str(self.port).startswith("socket://"):
+                close_in_background(self._ser)  # pyserial's socket close sleeps 0.3 s
+            else:
+                try:
+                    self._ser.close()
+                except (OSError, serial.SerialException):
+                    pass
         self._ser = None
         self._homed = False
 
     @require_connected
+    @_exclusive
     def home(self) -> None:
         """Run grbl's homing cycle (``$H``); afterwards the position is known.
 
@@ -401,6 +420,7 @@ class GrblCNC(DeviceBase):
                 if self._ser is None:
                     self._open()
                 self._homed = False
+                self._stop_requested = False
                 self._reset_and_sync()
                 if not self.settings:
                     self._read_settings()
@@ -423,6 +443,7 @@ class GrblCNC(DeviceBase):
         raise last
 
     @require_connected
+    @_exclusive
     def move_to(self, position: ArrayLike, *, speed: float | None = None) -> None:
         """Move in a straight line to ``position`` and wait until it is reached.
 
@@ -482,6 +503,7 @@ class GrblCNC(DeviceBase):
         raise last
 
     @require_connected
+    @_exclusive
     def travel(self, path: ArrayLike, *, speed: float | None = None) -> None:
         """Stream a whole path (one ``G53 G1`` line per point) and wait until its end is reached.
 
@@ -536,6 +558,7 @@ class GrblCNC(DeviceBase):
         raise error
 
     @require_connected
+    @_exclusive
     def get_position(self) -> NDArray[np.float64]:
         """Current position, (3,) metres, world frame (two agreeing ``Idle`` status reports).
 
@@ -566,6 +589,9 @@ class GrblCNC(DeviceBase):
         """Stop now: feed hold (``!``), wait for ``Hold:0`` (or ``Idle``), then soft reset (0x18).
 
         The position must be considered lost afterwards (re-home), as the CNC interface says.
+        Safe to call from another thread while a motion command blocks (an e-stop): it then only
+        writes the two real-time bytes (waiting the deceleration time in between), and the
+        blocked command raises :class:`PositionLostError`.
 
         Raises
         ------
@@ -575,6 +601,23 @@ class GrblCNC(DeviceBase):
         self._homed = False
         if self._ser is None:
             raise PositionLostError(f"{self.name}: no connection to grbl on {self.port}; call home() to reconnect")
+        if not self._busy.acquire(blocking=False):
+            # another thread is inside a command and owns the reads: only write, it will see the
+            # reset (banner) or the stop flag and raise PositionLostError
+            self._stop_requested = True
+            ser = self._ser
+            ser.write(b"!")
+            rates, accels = self._rates() / 60.0, self._accels()
+            time.sleep(min(float(np.max(rates / accels)) + 0.05, 1.0))  # deceleration to rest
+            ser.write(b"\x18")
+            self.log.warning("stopped from another thread (feed hold + soft reset); re-home before moving")
+            return
+        try:
+            self._stop_inline()
+        finally:
+            self._busy.release()
+
+    def _stop_inline(self) -> None:
         try:
             self._write(b"!")
             deadline = time.monotonic() + self.timeout_s
@@ -781,10 +824,10 @@ class GrblCNC(DeviceBase):
         if event[0] == "garbage":
             self.log.debug("ignored unreadable line %r", event[1])
 
-    def _clock_wait(self, t_before: float) -> None:
+    def _clock_wait(self, t_before: float, step: float | None = None) -> None:
         """After an empty read: advance a virtual clock that does not move by itself."""
         if self.clock.time() - t_before < 0.5 * self._read_timeout_s:
-            self.clock.sleep(self.poll_interval_s)
+            self.clock.sleep(self.poll_interval_s if step is None else step)
 
     # ------------------------------------------------------------------------ line exchange
     def _run(self, lines: list[str], *, motion_s: float, stream: bool = False, homing: bool = False) -> None:
@@ -802,6 +845,8 @@ class GrblCNC(DeviceBase):
         calm = 0  # consecutive reports showing no activity while responses are pending
         busy = {"Home"} if homing else {"Run", "Jog"}
         while todo or self._pending:
+            if self._stop_requested:
+                raise self._position_lost("stop() was called")
             while todo and (
                 not self._pending or (stream and sum(self._pending) + len(todo[0]) + 1 <= self.rx_buffer_bytes)
             ):
@@ -828,7 +873,7 @@ class GrblCNC(DeviceBase):
                 else:
                     self._check_push(event)
                 continue
-            self._clock_wait(t_before)
+            self._clock_wait(t_before, max(self.poll_interval_s, motion_s / 20.0))
             now = self.clock.time()
             if now > deadline:
                 raise _Desync(f"no response within {2.0 * motion_s + self.timeout_s:.1f} s")
@@ -867,6 +912,8 @@ class GrblCNC(DeviceBase):
         prev: GrblStatus | None = None
         misses = 0
         while True:
+            if self._stop_requested:
+                raise self._position_lost("stop() was called")
             self._write(b"?")
             status = self._wait_status(self.timeout_s)
             if status is None:
@@ -942,8 +989,10 @@ class GrblCNC(DeviceBase):
         self._resync()
 
     def _read_settings(self) -> None:
-        """Read ``$$`` (send-and-wait) into :attr:`settings`."""
-        for _ in range(self.retries + 1):
+        """Read ``$$`` (send-and-wait) into :attr:`settings`; two reads must agree (a garbled
+        digit must not change a limit)."""
+        previous: dict[int, float] | None = None
+        for _ in range(self.retries + 3):
             settings: dict[int, float] = {}
             self._pending.clear()
             self._pending.append(self._send("$$"))
@@ -963,8 +1012,12 @@ class GrblCNC(DeviceBase):
                     self._check_push(event)
             self._pending.clear()
             if done and all(k in settings for k in _REQUIRED_SETTINGS):
-                self.settings = settings
-                return
+                if settings == previous:
+                    self.settings = settings
+                    return
+                previous = settings
+                continue
+            previous = None
             self._resync()
         raise DeviceTimeoutError(f"{self.name}: could not read grbl's settings ($$) from {self.port}")
 

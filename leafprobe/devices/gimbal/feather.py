@@ -192,10 +192,13 @@ class FeatherGimbal(DeviceBase):
 
     def _close(self) -> None:
         if self._ser is not None:
-            try:
-                self._ser.close()
-            except (OSError, serial.SerialException):
-                pass
+            if str(self.port).startswith("socket://"):
+                close_in_background(self._ser)  # pyserial's socket close sleeps 0.3 s
+            else:
+                try:
+                    self._ser.close()
+                except (OSError, serial.SerialException):
+                    pass
         self._ser = None
 
     def _open(self) -> None:

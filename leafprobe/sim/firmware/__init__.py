@@ -23,17 +23,23 @@ from typing import Any, Iterator
 
 from leafprobe.sim.firmware._base import FirmwareSim, ScaledClock
 from leafprobe.sim.firmware._faults import FAULT_KINDS, FaultConfig, FaultInjector
+from leafprobe.sim.firmware.fake_ambit import FakeAmbit
+from leafprobe.sim.firmware.fake_gimbal import FakeGimbal
 from leafprobe.sim.firmware.fake_grbl import FakeGrbl
 from leafprobe.sim.firmware.server import FirmwareServer, serve_firmware
 
 __all__ = [
     "FAULT_KINDS",
+    "FakeAmbit",
+    "FakeGimbal",
     "FakeGrbl",
     "FaultConfig",
     "FaultInjector",
     "FirmwareServer",
     "FirmwareSim",
     "ScaledClock",
+    "serve_fake_ambit",
+    "serve_fake_gimbal",
     "serve_fake_grbl",
     "serve_firmware",
 ]
@@ -46,7 +52,7 @@ def _serve(sim: FirmwareSim, *, pty: bool, port: int) -> Iterator[str]:
 
 
 def serve_fake_grbl(
-    *, faults: FaultConfig | None = None, speedup: float = 1.0, pty: bool = False, port: int = 0, **kwargs: Any
+    *, faults: FaultConfig | None = None, speedup: float = 50.0, pty: bool = False, port: int = 0, **kwargs: Any
 ) -> contextlib.AbstractContextManager[str]:
     """Serve a :class:`FakeGrbl` for a ``with`` block; yields its pyserial URL.
 
@@ -64,3 +70,25 @@ def serve_fake_grbl(
         Passed to :class:`FakeGrbl` (``settings``, ``start_position_mm``).
     """
     return _serve(FakeGrbl(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
+
+
+def serve_fake_gimbal(
+    *, faults: FaultConfig | None = None, speedup: float = 50.0, pty: bool = False, port: int = 0, **kwargs: Any
+) -> contextlib.AbstractContextManager[str]:
+    """Serve a :class:`FakeGimbal` for a ``with`` block; yields its pyserial URL.
+
+    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeGimbal`
+    (``pan_switch``, ``start_steps``, stepper geometry).
+    """
+    return _serve(FakeGimbal(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
+
+
+def serve_fake_ambit(
+    *, faults: FaultConfig | None = None, speedup: float = 50.0, pty: bool = False, port: int = 0, **kwargs: Any
+) -> contextlib.AbstractContextManager[str]:
+    """Serve a :class:`FakeAmbit` for a ``with`` block; yields its pyserial URL.
+
+    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeAmbit`
+    (``physiology``, ``seed``, ``calibration``, ``model``).
+    """
+    return _serve(FakeAmbit(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)

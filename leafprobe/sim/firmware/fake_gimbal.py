@@ -29,7 +29,6 @@ motor positions are :attr:`FakeGimbal.true_steps`.
 
 from __future__ import annotations
 
-import math
 import re
 
 from leafprobe.clock import Clock

@@ -71,3 +71,12 @@ def test_sensor_target_finds_the_leaf(twin):
     assert hit.gap_m == pytest.approx(0.003, abs=2e-4)
     assert hit.angle_rad < 0.1
     assert max(abs(hit.location[0]), abs(hit.location[1])) < 0.1
+
+
+def test_twin_from_config_checks_its_arguments():
+    from leafprobe.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="scale"):
+        DigitalTwin.from_config(Config(), scale=0.0)
+    with pytest.raises(ConfigError, match="unknown plant type"):
+        DigitalTwin.from_config(Config(), plant="fern")

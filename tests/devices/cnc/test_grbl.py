@@ -129,7 +129,7 @@ def test_connect_home_move_exact_bytes():
     cnc, ser = _scripted_cnc(grbl)
     assert isinstance(cnc, CNC)
     cnc.connect()
-    assert _writes(ser) == [b"\x18", b"$G\n", b"$$\n", b"$I\n"]
+    assert _writes(ser) == [b"\x18", b"$G\n", b"$$\n", b"$$\n", b"$I\n"]  # settings read twice, must agree
     assert cnc.settings[110] == 8000.0 and cnc.rx_buffer_bytes == 127
     ser.write.reset_mock()
     cnc.home()
@@ -329,9 +329,6 @@ def test_driver_over_a_pty():
 
 
 # --------------------------------------------------------------------------------- the faults
-FAULT_STATS: dict = {}
-
-
 def test_faults_at_5_percent_over_1000_commands_never_report_a_wrong_position():
     clock = SimClock()
     sim = FakeGrbl(clock=clock)
@@ -370,9 +367,28 @@ def test_faults_at_5_percent_over_1000_commands_never_report_a_wrong_position():
                     except LeafprobeError:
                         pass
         cnc.close()
-    FAULT_STATS.update(outcomes)
-    FAULT_STATS["faults"] = dict(sim.faults.counts)
     print("grbl fault test:", dict(outcomes), "injected:", dict(sim.faults.counts))
     assert sum(outcomes.values()) == 1000
     assert sum(v for (op, res), v in outcomes.items() if res == "ok") > 600
     assert sum(sim.faults.counts.values()) > 300  # faults really happened
+
+
+def test_stop_halts_a_running_motion_cleanly():
+    from leafprobe.sim.firmware import ScaledClock
+
+    sim = FakeGrbl(clock=ScaledClock(20.0), start_position_mm=(-2.0, -2.0, -2.0))
+    with serve_firmware(sim) as server:
+        with GrblCNC(server.url, timeout_s=0.5) as cnc:  # wall clock, like a node in another process
+            cnc.home()
+            cnc._send("G53 G1 X-701.000 Y-1.000 Z-1.000 F3000")  # 14 simulated seconds of motion
+            time.sleep(0.1)
+            assert sim.state == "Run"
+            cnc.stop()
+            for _ in range(200):
+                if sim.resets:
+                    break
+                time.sleep(0.005)
+            x = sim.true_position_mm[0]
+            assert -701.0 < x < -1.0  # halted on the way
+            assert 3 not in sim.alarms  # feed hold first: the reset came at rest, no ALARM:3
+            assert not cnc.is_homed

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import serial
 
+from leafprobe.devices._serial_io import close_in_background
+
 from leafprobe.clock import SimClock
 from leafprobe.sim.firmware import FakeGrbl, FaultConfig, FaultInjector, serve_fake_grbl, serve_firmware
 
@@ -55,7 +57,7 @@ def grbl():
         assert port.line() == "Grbl 1.1h ['$' for help]"
         assert port.line() == "[MSG:'$H'|'$X' to unlock]"
         yield port, sim
-        port.ser.close()
+        close_in_background(port.ser)
 
 
 def test_boot_lock_settings_and_homing(grbl):
@@ -155,7 +157,7 @@ def test_reconnection_reboots_and_loses_the_belief():
         assert port.line() == "Grbl 1.1h ['$' for help]"
         port.line()
         assert port.status().startswith("<Alarm|MPos:0.000,0.000,0.000")  # wherever it really is
-        port.ser.close()
+        close_in_background(port.ser)
 
 
 def test_fault_injector_is_deterministic_and_counts():
@@ -180,6 +182,6 @@ def test_faults_reach_the_wire():
         port = Port(server.url)
         first = port.line()
         assert first is not None and first != "Grbl 1.1h ['$' for help]" and len(first) == len("Grbl 1.1h ['$' for help]")
-        port.ser.close()
+        close_in_background(port.ser)
     assert sim.faults.counts["garble"] >= 1
     assert np.all(np.isfinite(sim.true_position_mm))
