@@ -8,7 +8,8 @@ straightforward dense numpy carve (every voxel projected into every view), measu
 run: in full at 1 mm, and at 0.5 mm on ``1/--numpy-fraction`` of the grid (z slabs), scaled
 linearly (its cost is exactly proportional to the voxel count).
 
-Args: ``--repeat N`` (3), ``--numpy-fraction F`` (8), ``--scan PATH`` (the shared scan).
+Args: ``--repeat N`` (3), ``--numpy-fraction F`` (8), ``--numpy-fraction-1mm F`` (1),
+``--scan PATH`` (the shared scan).
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ def run(args: list[str]) -> dict:
 
     p = argparse.ArgumentParser(prog="bench_carve")
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--numpy-fraction", type=int, default=8)
+    p.add_argument("--numpy-fraction", type=int, default=8, help="numpy share of the 0.5 mm grid: 1/F")
+    p.add_argument("--numpy-fraction-1mm", type=int, default=1, help="numpy share of the 1 mm grid: 1/F")
     p.add_argument("--scan", type=Path, default=ROOT.parent / "shared" / "data" / "chenopodium-20250729")
     a = p.parse_args(args)
 
@@ -83,7 +85,7 @@ def run(args: list[str]) -> dict:
         t_dense, r_dense = _best(lambda: carve(masks, poses, intr, coarse_levels=0, **kw), a.repeat)
         same = int((r_c2f.occupancy != r_dense.occupancy).sum())
         # numpy reference: full grid at 1 mm, a z-slab fraction at 0.5 mm
-        frac = 1 if voxel_mm >= 1.0 else a.numpy_fraction
+        frac = a.numpy_fraction_1mm if voxel_mm >= 1.0 else a.numpy_fraction
         nz = max(1, shape[2] // frac)
         slab = BBOX_M.copy()
         slab[2, 1] = slab[2, 0] + (nz - 1) * v + 1e-9

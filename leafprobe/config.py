@@ -357,7 +357,7 @@ class PlanParams(_Model):
         "capsule", description="head model on the last leg to a leaf (elsewhere: the sphere)")
     capsule_radius_m: float = Field(0.02, gt=0, description="radius of the head capsule")
     capsule_half_length_m: float = Field(0.035, ge=0, description="half length of the capsule axis (along the boresight)")
-    final_margin_m: float = Field(0.003, ge=0, description="margin to the non-target plant on the last leg")
+    final_margin_m: float = Field(0.008, ge=0, description="margin to the non-target plant on the last leg (covers reconstruction error)")
     home_m: tuple[float, float, float] | None = Field((0.0, 0.0, 0.0), description="CNC start (and return) position; None: start at the first leaf")
     return_home: bool = True
     exact_order_max: int = Field(11, ge=1, le=13, description="largest leaf count ordered exactly")

@@ -21,7 +21,7 @@ contains it in every pan/tilt, so aiming and the sensor flip at any waypoint are
 the final legs (P <-> S), whose end is the final standoff. There the orientation is fixed (the
 sensor angles, boresight n), the target leaf itself is excluded (occupied points within
 ``target_exempt_radius_m`` of C do not count) and the margin shrinks to ``final_margin_m``
-(3 mm, for reconstruction error): the head, modelled as a capsule (``head_model="capsule"``:
+(8 mm, for reconstruction error): the head, modelled as a capsule (``head_model="capsule"``:
 radius ``capsule_radius_m`` around ``G +- capsule_half_length_m * n``) or as the sphere, keeps
 that much from every *other* part of the plant. Along a final leg the head moves on a straight line towards (or away from) C, so it comes
 closer than the clearance to the target only at its final standoff. ``min_clearance_mm`` is the
@@ -76,7 +76,7 @@ class PlannerSettings:
     head_model: str = "capsule"
     capsule_radius_m: float = 0.02
     capsule_half_length_m: float = 0.035
-    final_margin_m: float = 0.003
+    final_margin_m: float = 0.008
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True

@@ -392,3 +392,35 @@ def test_stop_halts_a_running_motion_cleanly():
             assert -701.0 < x < -1.0  # halted on the way
             assert 3 not in sim.alarms  # feed hold first: the reset came at rest, no ALARM:3
             assert not cnc.is_homed
+
+
+def test_stop_from_another_thread_interrupts_a_blocking_travel():
+    import threading
+
+    from leafprobe.sim.firmware import ScaledClock
+
+    sim = FakeGrbl(clock=ScaledClock(20.0), start_position_mm=(-2.0, -2.0, -2.0))
+    with serve_firmware(sim) as server:
+        with GrblCNC(server.url, timeout_s=0.5) as cnc:
+            cnc.home()
+            errors: list[Exception] = []
+
+            def move() -> None:
+                try:
+                    cnc.travel([[0.05, 0.749, -0.001], [0.05, 0.05, -0.001]])  # ~28 simulated s
+                except Exception as err:  # noqa: BLE001 - collected for the assertion
+                    errors.append(err)
+
+            worker = threading.Thread(target=move)
+            worker.start()
+            time.sleep(0.15)
+            cnc.stop()  # the e-stop of an RCOM node arrives on another thread
+            worker.join(timeout=5)
+            assert not worker.is_alive()
+            assert len(errors) == 1 and isinstance(errors[0], PositionLostError)
+            assert 3 not in sim.alarms  # feed hold, then reset at rest
+            x, y, _ = sim.true_position_mm
+            assert x > -699.0 or y > -699.0  # the path was not completed
+            assert not cnc.is_homed
+            with pytest.raises(PositionLostError):
+                cnc.move_to([0.1, 0.1, -0.1])
