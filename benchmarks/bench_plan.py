@@ -85,7 +85,7 @@ def run(args: list[str]) -> dict:
         cents = {i: c for i, c in zip(ids, C)}
         norms = {i: n / np.linalg.norm(n) for i, n in zip(ids, N)}
         head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
-                    capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)
+                    exempt_half_thickness_m=s.target_exempt_half_thickness_m, capsule_radius_m=s.capsule_radius_m, capsule_back_m=s.capsule_back_m)
         ours = count_collisions(_ours_as_checked(best, cents, norms), truth, **head)
         paper_segs = plan_paper(ids, C, N, center_xy=plant.center_m)
         paper = count_collisions(paper_segs, truth, **head)
@@ -157,7 +157,7 @@ def _run_recon(opts) -> dict:
             _, _, truth = _twin(kind, seed, opts.leaves)
             s = cfg.plan
             head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m,
-                        capsule_radius_m=s.capsule_radius_m, capsule_half_length_m=s.capsule_half_length_m)
+                        exempt_half_thickness_m=s.target_exempt_half_thickness_m, capsule_radius_m=s.capsule_radius_m, capsule_back_m=s.capsule_back_m)
             cents = {i: c for i, c in zip(ids, C)}
             norms = {i: n / np.linalg.norm(n) for i, n in zip(ids, N) if np.all(np.isfinite(n))}
             ours = count_collisions(_ours_as_checked(result, cents, norms), truth, **head)

@@ -351,13 +351,16 @@ class PlanParams(_Model):
     approach_lead_m: float = Field(0.03, ge=0, description="straight lead-in along the approach direction")
     approach_cone_deg: float = Field(30.0, ge=0, lt=90, description="cone of alternative photo directions")
     target_exempt_radius_m: float = Field(
-        0.06, ge=0, description="on the last leg, occupancy within this distance of the target centroid is ignored")
+        0.06, ge=0, description="on the last leg, occupancy within this distance of the target centroid ...")
+    target_exempt_half_thickness_m: float | None = Field(
+        None, ge=0, description="... and (if set) within this distance of its tangent plane is ignored; None: the whole ball")
     check_step_m: float = Field(0.005, gt=0, description="sampling step of the clearance checks")
     final_head_model: Literal["capsule", "sphere"] = Field(
         "capsule", description="head model on the last leg to a leaf (elsewhere: the sphere)")
     capsule_radius_m: float = Field(0.02, gt=0, description="radius of the head capsule")
-    capsule_half_length_m: float = Field(0.035, ge=0, description="half length of the capsule axis (along the boresight)")
-    final_margin_m: float = Field(0.008, ge=0, description="margin to the non-target plant on the last leg (covers reconstruction error)")
+    capsule_back_m: float = Field(0.035, ge=0, description="head extent on the camera side of the gimbal centre "
+                                  "(the capsule ends at the sensor face on the other side)")
+    final_margin_m: float = Field(0.015, ge=0, description="margin to the non-target plant on the last leg (covers reconstruction error)")
     home_m: tuple[float, float, float] | None = Field((0.0, 0.0, 0.0), description="CNC start (and return) position; None: start at the first leaf")
     return_home: bool = True
     exact_order_max: int = Field(11, ge=1, le=13, description="largest leaf count ordered exactly")

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from leafprobe._json import json_default
 from leafprobe.errors import InputDataError
 from leafprobe.store import File
 
@@ -45,14 +46,7 @@ __all__ = [
 def encode_json(data: Any) -> bytes:
     """JSON bytes (UTF-8, indented, numpy values converted)."""
 
-    def default(o: Any) -> Any:
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-    return json.dumps(data, indent=2, default=default).encode("utf-8")
+    return json.dumps(data, indent=2, default=json_default).encode("utf-8")
 
 
 def read_json(file: File) -> Any:

@@ -47,7 +47,8 @@ def run_pipeline(scan_path: str | Path, config: Config, *, plant: str = "pilea",
     -------
     dict
         ``scan``, ``seconds`` per stage, each stage's summary, and ``leaves``: per measured leaf its
-        ``stress_ratio``, ``fv_fm`` and, on a simulated scan, the true ``state``.
+        ``stress_ratio``, ``fv_fm`` and, on a simulated scan, the true ``state``. When no leaf
+        could be probed safely, ``analyze`` is None and ``leaves`` empty.
     """
     from leafprobe.acquisition import acquire_scan, run_probe
     from leafprobe.fluorescence import analyze
@@ -82,8 +83,14 @@ def run_pipeline(scan_path: str | Path, config: Config, *, plant: str = "pilea",
     out["plan"] = {"targets": len(plan_doc["targets"]), "unreachable": plan_doc["unreachable"],
                    "path_length_m": plan_doc["path_length_m"], "estimated_seconds": plan_doc["estimated_seconds"]}
     out["probe"] = timed("probe", lambda: run_probe(scan_path, config, progress=tick("probe")))
-    out["analyze"] = timed("analyze", lambda: analyze(scan, config.analyze, progress=tick("analyze")))
     out["seconds"] = seconds
+    if not out["probe"]["traces"]:
+        logger.warning("no leaf could be probed safely (%d unreachable): nothing to analyse",
+                       len(plan_doc["unreachable"]))
+        out["analyze"] = None
+        out["leaves"] = []
+        return out
+    out["analyze"] = timed("analyze", lambda: analyze(scan, config.analyze, progress=tick("analyze")))
     out["leaves"] = _leaf_table(scan)
     return out
 

@@ -50,6 +50,7 @@ import uuid
 from pathlib import Path
 from typing import Any, Iterator
 
+from leafprobe._json import json_default
 from leafprobe.errors import (
     FilesetMissingError,
     InputDataError,
@@ -141,20 +142,8 @@ def _write_bytes_atomic(path: Path, data: bytes) -> None:
 
 
 def _write_json_atomic(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=4, sort_keys=True, separators=(",", ": "), default=_jsonable)
+    text = json.dumps(data, indent=4, sort_keys=True, separators=(",", ": "), default=json_default)
     _write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def _jsonable(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"metadata value of type {type(o).__name__} is not JSON serialisable")
 
 
 def _read_json(path: Path, what: str) -> Any:
@@ -600,7 +589,7 @@ class FilesetWriter:
 
     def set_file_metadata(self, file_id: str, metadata: dict) -> None:
         self.metadata_dir.mkdir(exist_ok=True)
-        text = json.dumps(metadata, indent=4, sort_keys=True, separators=(",", ": "), default=_jsonable)
+        text = json.dumps(metadata, indent=4, sort_keys=True, separators=(",", ": "), default=json_default)
         (self.metadata_dir / f"{file_id}.json").write_text(text, encoding="utf-8")  # synced at commit
 
     def set_metadata(self, data: dict | str, value: Any = None) -> None:

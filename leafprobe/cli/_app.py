@@ -13,6 +13,7 @@ import click
 import typer
 from typer.core import TyperGroup
 
+from leafprobe._json import json_default
 from leafprobe.config import Config, load_config
 from leafprobe.errors import LeafprobeError
 
@@ -102,20 +103,8 @@ def get_config(path: Path | None) -> Config:
 
 def emit_json(obj: Any) -> None:
     """Print ``obj`` as one JSON line on standard output."""
-    sys.stdout.write(json.dumps(obj, default=_json_default, separators=(",", ":")) + "\n")
+    sys.stdout.write(json.dumps(obj, default=json_default, separators=(",", ":")) + "\n")
     sys.stdout.flush()
-
-
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 @contextmanager

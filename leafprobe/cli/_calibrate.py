@@ -17,7 +17,7 @@ from leafprobe.store import open_scan
 @app.command("calibrate")
 def calibrate_cmd(
     scan: ScanArg,
-    out: Annotated[Path, typer.Option("--out", help="Rig configuration TOML to write ([rig.kinematics], [rig.intrinsics]).")],
+    out: Annotated[Path, typer.Option("--out", help="Rig configuration TOML to write (tables rig.kinematics and rig.intrinsics).")],
     config: ConfigOption = None,
     camera_model: Annotated[str, typer.Option("--camera-model", help="COLMAP camera model: RADIAL, SIMPLE_RADIAL or OPENCV.")] = "RADIAL",
     max_residual_mm: Annotated[float, typer.Option("--max-residual-mm", help="Views farther than this from their robot pose after alignment are left out (mm).")] = 5.0,

@@ -66,7 +66,10 @@ def demo(
         cells.append(", ".join(row["flags"]))
         table.add_row(*cells)
     out.print(table)
-    plant_summary = result["analyze"].get("plant", {})
+    if result["analyze"] is None:
+        out.print(f"[bold red]no leaf could be probed safely[/]: {len(result['plan']['unreachable'])} leaves unreachable "
+                  f"(see `leafprobe plan {result['scan']} --plot`)")
+    plant_summary = (result["analyze"] or {}).get("plant", {})
     if plant_summary.get("outliers"):
         out.print(f"leaves that stand out: {plant_summary['outliers']}")
     out.print(f"stage seconds: {result['seconds']}")

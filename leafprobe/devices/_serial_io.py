@@ -68,3 +68,33 @@ def close_in_background(port: serial.SerialBase) -> None:
             pass
 
     threading.Thread(target=close, name="close-broken-port", daemon=True).start()
+
+
+def open_port(factory, url: str, *, baudrate: int, read_timeout_s: float, write_timeout_s: float,
+              what: str, name: str) -> serial.SerialBase:
+    """Open ``url`` with ``factory`` (``serial.serial_for_url`` or a test double).
+
+    Raises
+    ------
+    DeviceError
+        The port cannot be opened; the message names the device, what it is and the URL.
+    """
+    from leafprobe.errors import DeviceError
+
+    try:
+        return factory(url, baudrate=baudrate, timeout=read_timeout_s, write_timeout=write_timeout_s)
+    except (OSError, serial.SerialException, ValueError) as err:
+        raise DeviceError(f"{name}: cannot open {what} port {url!r}: {err}") from None
+
+
+def close_port(port: serial.SerialBase | None, url: str) -> None:
+    """Close a port, ignoring errors; socket ports are closed in the background."""
+    if port is None:
+        return
+    if str(url).startswith("socket://"):
+        close_in_background(port)  # pyserial's socket close sleeps 0.3 s
+        return
+    try:
+        port.close()
+    except (OSError, serial.SerialException):
+        pass

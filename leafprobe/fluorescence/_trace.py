@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from leafprobe._json import json_default
 from leafprobe.errors import TraceError
 from leafprobe.fluorescence._protocols import DEFAULT_TICK_FACTOR, FluorescenceProtocol
 
@@ -159,7 +160,7 @@ class Trace:
 
     def to_json(self) -> str:
         """The trace as ``leafprobe.trace/1`` JSON text."""
-        return json.dumps(self.to_dict(), separators=(",", ":"), default=_json_default)
+        return json.dumps(self.to_dict(), separators=(",", ":"), default=json_default)
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "trace") -> "Trace":
@@ -469,16 +470,6 @@ def _num(v: float) -> float | None:
     if not math.isfinite(v):
         return None
     return int(v) if v.is_integer() and abs(v) < 2**53 else round(v, 6)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def _is_number(s: str) -> bool:

@@ -88,12 +88,12 @@ def otsu_threshold(values: NDArray[np.floating], *, nbins: int = 256) -> float:
     return float(edges[1:][np.argmax(between[:-1])])
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True, nogil=True)
 def _exg_above(img, threshold, dark_floor):
     """Fused ``excess_green(img, dark_floor) > threshold`` without float images."""
     h, w = img.shape[0], img.shape[1]
     out = np.zeros((h, w), dtype=np.bool_)
-    for y in numba.prange(h):
+    for y in range(h):  # serial and GIL-free: callers run images in threads
         for x in range(w):
             r = np.int32(img[y, x, 0])
             g = np.int32(img[y, x, 1])
@@ -104,6 +104,21 @@ def _exg_above(img, threshold, dark_floor):
             # (3 G - S) / S > threshold  <=>  3 G - S > threshold * S  (S > 0)
             out[y, x] = (3 * g - total) > threshold * total
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _keep_labels(labels, n, min_size, max_size):
+    """Mask of the pixels whose label (1..n) has between ``min_size`` and ``max_size`` pixels."""
+    sizes = np.zeros(n + 1, dtype=np.int64)
+    flat = labels.ravel()
+    for i in range(flat.size):
+        sizes[flat[i]] += 1
+    out = np.zeros(flat.size, dtype=np.bool_)
+    for i in range(flat.size):
+        lab = flat[i]
+        if lab != 0 and sizes[lab] >= min_size and sizes[lab] <= max_size:
+            out[i] = True
+    return out.reshape(labels.shape)
 
 
 def _disk(radius: int) -> NDArray[np.bool_]:
@@ -154,10 +169,7 @@ def plant_mask(image: NDArray[np.uint8], *, threshold: float | None = 0.12, dark
     if min_blob_px > 1 and mask.any():
         labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
         if n:
-            sizes = np.bincount(labels.ravel())
-            keep = sizes >= min_blob_px
-            keep[0] = False
-            mask = keep[labels]
+            mask = _keep_labels(labels, n, int(min_blob_px), np.iinfo(np.int64).max)
     if not mask.any():
         return mask
     # the remaining steps only touch the plant's neighbourhood
@@ -171,12 +183,9 @@ def plant_mask(image: NDArray[np.uint8], *, threshold: float | None = 0.12, dark
     if max_hole_px > 0:
         holes, n = ndimage.label(~mask)
         if n > 1:
-            sizes = np.bincount(holes.ravel())
             border = np.unique(np.concatenate([holes[0], holes[-1], holes[:, 0], holes[:, -1]]))
-            fill = sizes < max_hole_px
-            fill[0] = False
-            fill[border] = False
-            mask = mask | fill[holes]
+            holes[np.isin(holes, border)] = 0
+            mask = mask | _keep_labels(holes, n, 1, int(max_hole_px) - 1)
     if dilation_px > 0:
         mask = ndimage.binary_dilation(mask, structure=_disk(int(dilation_px)))
     out = np.zeros_like(full)

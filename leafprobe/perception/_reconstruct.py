@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from leafprobe.config import RigConfig, ReconstructParams
 from leafprobe.errors import ConfigError, InputDataError
 from leafprobe.geometry import CameraIntrinsics, CameraPose
-from leafprobe.io import encode_json, encode_point_cloud, encode_png
-from leafprobe.perception._carve import CarveResult, carve, grid_shape
+from leafprobe.io import encode_json, encode_point_cloud
+from leafprobe.perception._carve import CarveResult, carve
 from leafprobe.perception._masks import plant_mask
 from leafprobe.perception._pointcloud import remove_small_components, surface_points
 from leafprobe.perception._poses import robot_cameras
@@ -295,6 +295,15 @@ def _camera_record(pose: CameraPose, intr: CameraIntrinsics, *, residual_m: floa
     return rec
 
 
+def _mask_png(mask: NDArray[np.bool_]) -> bytes:
+    """A mask as a 1-bit PNG (``leafprobe.io.read_mask`` reads it as 0/255)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(mask, dtype=bool)).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
 # ------------------------------------------------------------------------------------ runner
 def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | None = None, *,
                 poses: Literal["robot", "colmap", "cameras"] = "robot",
@@ -475,10 +484,12 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     npz = io.BytesIO()
     np.savez_compressed(npz, occupancy=occ, origin_m=result.origin_m, voxel_m=np.float64(result.voxel_m))
     ply = encode_point_cloud(points, normals)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pngs = list(pool.map(_mask_png, masks))
     with scan.lock():
         with scan.write_fileset(MASKS, metadata=mask_md) as fs:
-            for fid, m in zip(ids, masks):
-                fs.write_raw(fid, encode_png(m), "png", metadata={"channel": "mask", "image_id": fid})
+            for fid, data in zip(ids, pngs):
+                fs.write_raw(fid, data, "png", metadata={"channel": "mask", "image_id": fid})
         with scan.write_fileset(CAMERAS, metadata={"source": poses}) as fs:
             fs.write_raw(CAMERAS_NAME, encode_json(cameras_json), "json")
         with scan.write_fileset(POINTCLOUD, metadata=grid_md) as fs:

@@ -20,12 +20,15 @@ centre to the occupancy is at least ``head_radius_m + clearance_m`` (the head as
 contains it in every pan/tilt, so aiming and the sensor flip at any waypoint are safe), except on
 the final legs (P <-> S), whose end is the final standoff. There the orientation is fixed (the
 sensor angles, boresight n), the target leaf itself is excluded (occupied points within
-``target_exempt_radius_m`` of C do not count) and the margin shrinks to ``final_margin_m``
-(8 mm, for reconstruction error): the head, modelled as a capsule (``head_model="capsule"``:
-radius ``capsule_radius_m`` around ``G +- capsule_half_length_m * n``) or as the sphere, keeps
-that much from every *other* part of the plant. Along a final leg the head moves on a straight line towards (or away from) C, so it comes
-closer than the clearance to the target only at its final standoff. ``min_clearance_mm`` is the
-smallest surface gap of the head model over all legs (on final legs, to the other parts).
+``target_exempt_radius_m`` of C do not count; with ``target_exempt_half_thickness_m`` only
+those near its tangent plane, so other leaves above or below still count, which rejects most
+cupped or folded leaves, hence off by default) and the margin is ``final_margin_m`` (15 mm:
+the carved reconstruction of the twin misses up to ~14 mm of some leaf edges): the head,
+modelled as a capsule (``head_model="capsule"``: radius ``capsule_radius_m``, ending at the
+sensor face and reaching ``capsule_back_m`` behind it on the camera side) or as the sphere, keeps that much from every *other* part
+of the plant. Along a final leg the head moves on a straight line towards (or away from) C, so
+it comes closer than the clearance to the target only at its final standoff. ``min_clearance_mm``
+is the smallest surface gap of the head model over all legs (on final legs, to the other parts).
 """
 
 from __future__ import annotations
@@ -73,10 +76,11 @@ class PlannerSettings:
     cone_rings: int = 2
     cone_per_ring: int = 8
     target_exempt_radius_m: float = 0.06
+    target_exempt_half_thickness_m: float | None = None
     head_model: str = "capsule"
     capsule_radius_m: float = 0.02
-    capsule_half_length_m: float = 0.035
-    final_margin_m: float = 0.008
+    capsule_back_m: float = 0.035
+    final_margin_m: float = 0.015
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True
@@ -104,9 +108,10 @@ class PlannerSettings:
             clearance_m=params.clearance_m, photo_distance_m=params.photo_distance_m,
             photo_reference=params.photo_reference, sensor_gap_m=params.sensor_gap_m,
             approach_lead_m=params.approach_lead_m, cone_deg=params.approach_cone_deg,
-            target_exempt_radius_m=params.target_exempt_radius_m, check_step_m=params.check_step_m,
+            target_exempt_radius_m=params.target_exempt_radius_m,
+            target_exempt_half_thickness_m=params.target_exempt_half_thickness_m, check_step_m=params.check_step_m,
             head_model=params.final_head_model, capsule_radius_m=params.capsule_radius_m,
-            capsule_half_length_m=params.capsule_half_length_m, final_margin_m=params.final_margin_m,
+            capsule_back_m=params.capsule_back_m, final_margin_m=params.final_margin_m,
             home_m=None if params.home_m is None else tuple(params.home_m),
             return_home=params.return_home, exact_order_max=params.exact_order_max,
             speed_m_s=speed_m_s, accel_m_s2=params.accel_m_s2,
@@ -149,19 +154,32 @@ def _clear(occ: Occupancy | None, pts: NDArray, need: float) -> tuple[bool, floa
     return m >= need, m
 
 
-def final_clearance(others: Occupancy | None, pts: NDArray, axis: NDArray, s: PlannerSettings) -> NDArray:
+def capsule_axis(pts: NDArray, axis: NDArray, s: PlannerSettings, optic_offset_m: float) -> tuple[NDArray, NDArray]:
+    """End points of the head capsule's axis at gimbal centres ``pts`` with boresight ``axis``.
+
+    The capsule (radius r = ``capsule_radius_m``) ends exactly at the sensor face, ``optic_offset_m``
+    behind G (axis end ``G - (optic_offset_m - r) u``), and reaches ``capsule_back_m`` in front of
+    G on the camera side (axis end ``G + (capsule_back_m - r) u``).
+    """
+    u = np.asarray(axis, dtype=float)
+    r = s.capsule_radius_m
+    return pts - max(optic_offset_m - r, 0.0) * u, pts + max(s.capsule_back_m - r, 0.0) * u
+
+
+def final_clearance(others: Occupancy | None, pts: NDArray, axis: NDArray, s: PlannerSettings,
+                    optic_offset_m: float = 0.025) -> NDArray:
     """Surface clearance (metres; negative = contact) of the head at points of a final leg.
 
-    The head is the capsule of ``capsule_radius_m`` around ``G +- capsule_half_length_m * axis``
-    (``head_model="capsule"``) or the sphere of ``head_radius_m`` around G; ``others`` is the
-    occupancy without the target leaf.
+    The head is the capsule of :func:`capsule_axis` (``head_model="capsule"``) or the sphere of
+    ``head_radius_m`` around G; ``others`` is the occupancy without the target leaf; ``axis`` is
+    the boresight at the sensor angles (the leaf normal).
     """
     pts = np.atleast_2d(pts)
     if others is None or not len(others):
         return np.full(len(pts), math.inf)
     if s.head_model == "capsule":
-        h = s.capsule_half_length_m * np.asarray(axis, dtype=float)
-        return others.segment_distance(pts - h, pts + h, upper_m=s.capsule_radius_m + 0.05) - s.capsule_radius_m
+        a, b = capsule_axis(pts, axis, s, optic_offset_m)
+        return others.segment_distance(a, b, upper_m=s.capsule_radius_m + 0.05) - s.capsule_radius_m
     return others.distance(pts, upper_m=s.head_radius_m + 0.05) - s.head_radius_m
 
 
@@ -190,8 +208,9 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
     if not cnc_ok(sg):
         return ("outside_workspace",
                 f"the sensor pose {np.round(sg, 3).tolist()} m lies outside the CNC workspace")
-    others = None if occ is None else occ.excluding(c, s.target_exempt_radius_m)
-    gap = float(final_clearance(others, sg[None], n, s)[0])
+    others = None if occ is None else occ.excluding(c, s.target_exempt_radius_m, normal=n,
+                                                    half_thickness_m=s.target_exempt_half_thickness_m)
+    gap = float(final_clearance(others, sg[None], n, s, kin.optic_offset_m)[0])
     if gap < s.final_margin_m:
         return ("head_collision",
                 f"at the sensor pose the head ({s.head_model}) would come within {gap * 1000:.0f} mm of "
@@ -209,7 +228,7 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, s: PlannerSettings, ws: Work
             reasons.append("head_collision")
             continue
         final = sample_curve(np.stack([pg, sg]), s.waypoints, kind="linear")
-        if np.min(final_clearance(others, densify(final, s.check_step_m), n, s)) < s.final_margin_m:
+        if np.min(final_clearance(others, densify(final, s.check_step_m), n, s, kin.optic_offset_m)) < s.final_margin_m:
             reasons.append("head_collision")
             continue
         q = pg + s.approach_lead_m * d
@@ -447,7 +466,7 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
             final_leg = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
             if final_leg:
                 p = by_id[seg["to_leaf"]]
-                d = final_clearance(p.others, pts, p.normal, s)
+                d = final_clearance(p.others, pts, p.normal, s, kinematics.optic_offset_m)
             else:
                 d = occupancy.distance(pts, upper_m=10.0) - s.head_radius_m
             worst = min(worst, float(d.min()))

@@ -95,12 +95,24 @@ class Occupancy:
         centres = origin + (idx * f + (f - 1) / 2.0) * voxel_m
         return cls(centres, cell_m=f * voxel_m)
 
-    def excluding(self, center: ArrayLike, radius_m: float) -> "Occupancy":
-        """The same occupancy without the points within ``radius_m`` of ``center`` (metres)."""
+    def excluding(self, center: ArrayLike, radius_m: float, *, normal: ArrayLike | None = None,
+                  half_thickness_m: float | None = None, conservative: bool = True) -> "Occupancy":
+        """The same occupancy without the target leaf's region (metres).
+
+        The region is the ball of ``radius_m`` around ``center``, cut to the slab within
+        ``half_thickness_m`` of the plane through ``center`` normal to ``normal`` when both are
+        given (so other leaves above or below the target still count). With ``conservative`` the
+        region shrinks by the half cell diagonal, so no cell that may reach outside it is dropped.
+        """
         if radius_m <= 0 or not len(self.points):
             return self
-        keep = np.linalg.norm(self.points - np.asarray(center, dtype=float), axis=1) > radius_m
-        return Occupancy(self.points[keep], cell_m=self.cell_m)
+        shrink = self._shrink if conservative else 0.0
+        rel = self.points - np.asarray(center, dtype=float)
+        drop = np.linalg.norm(rel, axis=1) <= radius_m - shrink
+        if normal is not None and half_thickness_m is not None:
+            n = np.asarray(normal, dtype=float)
+            drop &= np.abs(rel @ (n / np.linalg.norm(n))) <= half_thickness_m - shrink
+        return Occupancy(self.points[~drop], cell_m=self.cell_m)
 
     def distance(self, points: ArrayLike, *, upper_m: float = math.inf) -> NDArray[np.float64]:
         """Distance (metres) from each (N, 3) point to the nearest occupied surface, capped at ``upper_m``.

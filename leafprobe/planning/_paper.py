@@ -94,8 +94,9 @@ def plan_paper(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLike
 
 
 def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_radius_m: float,
-                     exempt_radius_m: float, capsule_radius_m: float | None = None,
-                     capsule_half_length_m: float = 0.0, step_m: float = 0.005) -> dict:
+                     exempt_radius_m: float, exempt_half_thickness_m: float | None = None,
+                     capsule_radius_m: float | None = None, capsule_front_m: float = 0.025,
+                     capsule_back_m: float = 0.035, step_m: float = 0.005) -> dict:
     """Check legs against the occupancy with the head as a sphere of ``head_radius_m``.
 
     Parameters
@@ -103,8 +104,10 @@ def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_rad
     segments : sequence of dict
         Each with ``waypoints`` (M, 3) metres, ``kind`` and, for final legs (``"final"``, or
         an approach/retreat ending at the sensor/photo pose), the target ``centroid``: within
-        ``exempt_radius_m`` of it the target leaf is not an obstacle; with ``capsule_radius_m``,
-        final legs carrying an ``axis`` (the boresight) use the capsule head model there.
+        ``exempt_radius_m`` of it (and ``exempt_half_thickness_m`` of the plane normal to the
+        segment's ``axis``, when given) the target leaf is not an obstacle; with ``capsule_radius_m``,
+        final legs carrying an ``axis`` (the boresight) use the capsule head model there (ending
+        ``capsule_front_m`` from G at the sensor face, ``capsule_back_m`` on the camera side).
 
     Returns
     -------
@@ -119,11 +122,15 @@ def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_rad
         occ = occupancy
         final = seg.get("centroid") is not None and seg.get("kind") == "final"
         if final:
-            occ = occupancy.excluding(seg["centroid"], exempt_radius_m)
+            occ = occupancy.excluding(seg["centroid"], exempt_radius_m, normal=seg.get("axis"),
+                                      half_thickness_m=exempt_half_thickness_m if seg.get("axis") is not None
+                                      else None, conservative=False)
         pts = densify(np.asarray(seg["waypoints"], dtype=float), step_m)
         if final and capsule_radius_m is not None and seg.get("axis") is not None:
-            h = capsule_half_length_m * np.asarray(seg["axis"], dtype=float)
-            m = float(occ.segment_distance(pts - h, pts + h, upper_m=10.0).min()) - capsule_radius_m
+            u = np.asarray(seg["axis"], dtype=float)
+            r = capsule_radius_m
+            a, b = pts - max(capsule_front_m - r, 0.0) * u, pts + max(capsule_back_m - r, 0.0) * u
+            m = float(occ.segment_distance(a, b, upper_m=10.0, step_m=0.001).min()) - capsule_radius_m
         else:
             m = float(occ.distance(pts, upper_m=10.0).min()) - head_radius_m
         worst = min(worst, m)

@@ -22,12 +22,15 @@ TOL = 1e-6
 
 def _capsule_gap(occ, c, pts, axis, s):
     """Brute-force surface gap of the final-leg head model to every occupied point but the target's."""
-    q = occ.points[np.linalg.norm(occ.points - c, axis=1) > s.target_exempt_radius_m]
+    rel = occ.points - c
+    target = (np.linalg.norm(rel, axis=1) <= s.target_exempt_radius_m) & (
+        np.abs(rel @ axis) <= s.target_exempt_half_thickness_m)
+    q = occ.points[~target]
     if s.head_model == "sphere":
         d = np.linalg.norm(pts[:, None] - q[None], axis=2)
         return d.min() - occ.cell_m * math.sqrt(3) / 2 - s.head_radius_m
-    h = s.capsule_half_length_m * axis
-    a, b = pts - h, pts + h
+    r = s.capsule_radius_m
+    a, b = pts - (0.025 - r) * axis, pts + (s.capsule_back_m - r) * axis
     ab = b - a
     t = np.clip(np.einsum("mnk,mk->mn", q[None] - a[:, None], ab) / (ab * ab).sum(1)[:, None], 0, 1)
     d = np.linalg.norm(q[None] - (a[:, None] + t[..., None] * ab[:, None]), axis=2)

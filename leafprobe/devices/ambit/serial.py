@@ -37,7 +37,7 @@ import serial
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
-from leafprobe.devices._serial_io import LineBuffer, close_in_background, read_available
+from leafprobe.devices._serial_io import LineBuffer, close_in_background, close_port, open_port, read_available
 from leafprobe.devices.ambit._segments import (
     DEFAULT_TICK_FACTOR,
     MAX_POINTS,
@@ -178,23 +178,12 @@ class AmbitSensor(DeviceBase):
             raise
 
     def _close(self) -> None:
-        if self._ser is not None:
-            if str(self.port).startswith("socket://"):
-                close_in_background(self._ser)  # pyserial's socket close sleeps 0.3 s
-            else:
-                try:
-                    self._ser.close()
-                except (OSError, serial.SerialException):
-                    pass
+        close_port(self._ser, self.port)
         self._ser = None
 
     def _open(self) -> None:
-        try:
-            ser = self._serial_factory(
-                self.port, baudrate=self.baudrate, timeout=self._read_timeout_s, write_timeout=max(self.timeout_s, 2.0)
-            )
-        except (OSError, serial.SerialException, ValueError) as err:
-            raise DeviceError(f"{self.name}: cannot open Ambit port {self.port!r}: {err}") from None
+        ser = open_port(self._serial_factory, self.port, baudrate=self.baudrate, read_timeout_s=self._read_timeout_s,
+                        write_timeout_s=max(self.timeout_s, 2.0), what="Ambit", name=self.name)
         try:
             ser.rts = False  # as the JII demo does: keep the board out of reset
         except (OSError, serial.SerialException, AttributeError, NotImplementedError):

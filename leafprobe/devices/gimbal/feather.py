@@ -30,7 +30,7 @@ import serial
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.devices._base import DeviceBase, require_connected
-from leafprobe.devices._serial_io import LineBuffer, close_in_background, read_available
+from leafprobe.devices._serial_io import LineBuffer, close_in_background, close_port, open_port, read_available
 from leafprobe.errors import DeviceError, DeviceTimeoutError, FirmwareError, PositionLostError
 
 if TYPE_CHECKING:
@@ -191,24 +191,14 @@ class FeatherGimbal(DeviceBase):
         self._pan_known = False
 
     def _close(self) -> None:
-        if self._ser is not None:
-            if str(self.port).startswith("socket://"):
-                close_in_background(self._ser)  # pyserial's socket close sleeps 0.3 s
-            else:
-                try:
-                    self._ser.close()
-                except (OSError, serial.SerialException):
-                    pass
+        close_port(self._ser, self.port)
         self._ser = None
 
     def _open(self) -> None:
-        try:
-            self._ser = self._serial_factory(
-                self.port, baudrate=self.baudrate, timeout=self._read_timeout_s, write_timeout=max(self.timeout_s, 2.0)
-            )
-        except (OSError, serial.SerialException, ValueError) as err:
-            self._ser = None
-            raise DeviceError(f"{self.name}: cannot open gimbal port {self.port!r}: {err}") from None
+        self._ser = None
+        self._ser = open_port(self._serial_factory, self.port, baudrate=self.baudrate,
+                              read_timeout_s=self._read_timeout_s, write_timeout_s=max(self.timeout_s, 2.0),
+                              what="gimbal", name=self.name)
         self._rxbuf.clear()
 
     # ---------------------------------------------------------------------------- interface
