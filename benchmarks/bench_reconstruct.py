@@ -5,7 +5,8 @@
    ``tests/perception/data/chenopodium_rig.toml``): wall time and seconds per step (goal <= 20 s).
    The same scan is also reconstructed with its COLMAP cameras (``--poses cameras``, the test
    fixture) and the two clouds compared (median distances both ways): how far the robot
-   kinematics are from SfM on this rig.
+   kinematics are from SfM on this rig; once with the default carving tolerance (1 view, 1 px
+   dilation) and once with the settings that absorb robot pose error (8 views, 4 px).
 2. Simulated scans (the digital twin, ``--plant``, ``--scale``), one per seed of ``--seeds``:
    median distance cloud -> ground-truth surface (leaves and stems) and back, at 1 mm voxels
    with robot poses (goals <= 1 mm and <= 1.5 mm).
@@ -53,16 +54,22 @@ def _real(a, tmp: Path) -> dict:
     robot = reconstruct(scan, params, rig, poses="robot")
     wall = time.perf_counter() - t
     robot_cloud = _cloud(scan)
+    tuned = reconstruct(scan, params.model_copy(update={"tolerance": 8, "dilation_px": 4}), rig, poses="robot")
+    tuned_cloud = _cloud(scan)
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (ROOT / "tests/perception/data/chenopodium_cameras.json").read_bytes(), "json")
     sfm = reconstruct(scan, params, poses="cameras")
     sfm_cloud = _cloud(scan)
     d1, d2 = cloud_surface_distances(robot_cloud, sfm_cloud)
+    t1, t2 = cloud_surface_distances(tuned_cloud, sfm_cloud)
     return {
         "robot_wall_s": round(wall, 2), "robot_seconds": robot["seconds"], "robot_points": robot["points"],
         "robot_bbox_mm": robot["bbox_mm"], "colmap_cameras_points": sfm["points"],
         "colmap_cameras_wall_s": sfm["seconds"]["total"],
         "robot_vs_colmap_median_mm": [round(float(np.median(d1)) * 1000, 2), round(float(np.median(d2)) * 1000, 2)],
+        "robot_tol8_dil4_points": tuned["points"],
+        "robot_tol8_dil4_vs_colmap_median_mm": [round(float(np.median(t1)) * 1000, 2), round(float(np.median(t2)) * 1000, 2)],
+        "robot_tol8_dil4_colmap_within_2mm": round(float(np.mean(t2 < 0.002)), 3),
         "goal": "robot wall <= 20 s",
     }
 

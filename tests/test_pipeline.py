@@ -35,7 +35,10 @@ def test_demo_runs_every_stage_and_separates_stressed_leaves(tmp_path):
     assert set(out["seconds"]) == set(STAGES)
     assert out["evaluate"]["recall"] >= 0.8, out["evaluate"]
     rows = out["leaves"]
-    assert len(rows) >= 0.8 * out["evaluate"]["leaves_true"]
+    # every found leaf is either measured or refused by the planner with a reason
+    assert len(rows) + len(out["plan"]["unreachable"]) == out["evaluate"]["leaves_found"]
+    assert all(u["reason"] for u in out["plan"]["unreachable"])
+    assert len(rows) >= 0.5 * out["evaluate"]["leaves_true"]
     assert all(row["stress_ratio"] is not None for row in rows)
     assert all(row["true_leaf"] is not None for row in rows), "the sensor faced no leaf at some target"
     by_state = {s: [row["stress_ratio"] for row in rows if row["state"] == s]

@@ -350,15 +350,13 @@ def run_probe(scan_path: Any, config: Any, *, leaves: Sequence[int] | None = Non
     """
     from leafprobe.devices.factory import open_rig
     from leafprobe.fluorescence import load_protocol
-    from leafprobe.planning import KeepOut, route as plan_route
-    from leafprobe.planning._plan import _center, read_occupancy
-    from leafprobe.store import MEASUREMENTS as _M
+    from leafprobe.planning import scan_router
 
     scan = open_scan(scan_path)
     scan.get_fileset(PLAN)  # fail early, naming `leafprobe plan`
     protocol = load_protocol(config.probe.protocol)
-    if fresh and scan.has_fileset(_M):
-        scan.delete_fileset(_M)
+    if fresh and scan.has_fileset(MEASUREMENTS):
+        scan.delete_fileset(MEASUREMENTS)
     twin = None
     rig_cfg = config.rig
     if any(getattr(rig_cfg, d).backend == "sim" for d in ("camera", "ambit")):
@@ -372,17 +370,7 @@ def run_probe(scan_path: Any, config: Any, *, leaves: Sequence[int] | None = Non
             )
         twin = DigitalTwin.from_config(config, plant=plant["kind"], seed=int(plant["seed"]),
                                        leaves=plant.get("leaves"))
-    params = config.plan
-    occupancy, _, _ = read_occupancy(scan, cell_m=params.occupancy_cell_m)
-    keepout = KeepOut(_center(scan, params), params.keepout_radius_m, tuple(params.keepout_z_m))
-    workspace = rig_cfg.workspace.to_workspace()
-
-    def route(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-        return plan_route(a, b, keepout=keepout, workspace=workspace, avoid_radius_m=params.avoid_radius_m,
-                          raise_m=params.mid_raise_m, n_waypoints=params.waypoints_per_segment,
-                          occupancy=occupancy, required_m=params.head_radius_m + params.clearance_m,
-                          step_m=params.check_step_m).waypoints
-
+    route = scan_router(scan, config.plan, rig_cfg)
     with open_rig(rig_cfg, twin=twin) as rig:
         result = probe(scan, rig, kinematics=rig_cfg.kinematics.to_kinematics(), protocol=protocol,
                        locations=config.probe.locations, location_radius_m=config.probe.location_radius_m,

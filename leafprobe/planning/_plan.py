@@ -131,6 +131,34 @@ def _center(scan: Scan, params: PlanParams) -> tuple[float, float]:
     return _DEFAULT_CENTER
 
 
+def scan_router(scan: Scan, params: PlanParams, rig_config: RigConfig
+                ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A global-move planner for a scan: ``route(start_m, goal_m) -> (N, 3)`` waypoints.
+
+    Uses the same keep-out, avoidance circle, occupancy and head clearance as :func:`plan`, so
+    that a sequence (e.g. the probe resuming after a restart) can join a plan from wherever the
+    robot is. Positions are gimbal centres, world frame, metres.
+
+    Raises
+    ------
+    NoCollisionFreePathError
+        (from the returned function) No collision-free move exists.
+    """
+    from leafprobe.planning._keepout import KeepOut
+    from leafprobe.planning._paths import route
+
+    occupancy, _, _ = read_occupancy(scan, cell_m=params.occupancy_cell_m)
+    keepout = KeepOut(_center(scan, params), params.keepout_radius_m, tuple(params.keepout_z_m))
+    workspace = rig_config.workspace.to_workspace()
+
+    def router(start_m: np.ndarray, goal_m: np.ndarray) -> np.ndarray:
+        return route(start_m, goal_m, keepout=keepout, workspace=workspace, avoid_radius_m=params.avoid_radius_m,
+                     raise_m=params.mid_raise_m, n_waypoints=params.waypoints_per_segment, occupancy=occupancy,
+                     required_m=params.head_radius_m + params.clearance_m, step_m=params.check_step_m).waypoints
+
+    return router
+
+
 def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = "optimal",
          plot: bool = False, leaves_from: str = LEAVES,
          progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:

@@ -39,3 +39,20 @@ def test_densify():
     w = densify([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0]], 0.01)
     assert len(w) == 21 and np.allclose(w[-1], [0.1, 0.1, 0])
     assert np.max(np.linalg.norm(np.diff(w, axis=0), axis=1)) <= 0.01 + 1e-12
+
+
+def test_slab_exclusion_keeps_leaves_above_the_target():
+    pts = np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.001], [0.0, 0.0, 0.03]])
+    occ = Occupancy(pts)
+    ball = occ.excluding([0, 0, 0], 0.05)
+    slab = occ.excluding([0, 0, 0], 0.05, normal=[0, 0, 1], half_thickness_m=0.01)
+    assert len(ball) == 0 and len(slab) == 1 and np.allclose(slab.points[0], [0, 0, 0.03])
+
+
+def test_segment_distance_is_conservative_and_tight():
+    occ = Occupancy(np.array([[0.0, 0.01, 0.0], [0.5, 0.5, 0.5]]))
+    a = np.array([[-0.05, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    b = np.array([[0.05, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    d = occ.segment_distance(a, b, upper_m=0.5, step_m=0.001)
+    exact = np.array([0.01, np.hypot(0.1, 0.01)])
+    assert np.all(d <= exact + 1e-12) and np.all(d >= exact - 0.001)

@@ -23,8 +23,9 @@ TOL = 1e-6
 def _capsule_gap(occ, c, pts, axis, s):
     """Brute-force surface gap of the final-leg head model to every occupied point but the target's."""
     rel = occ.points - c
-    target = (np.linalg.norm(rel, axis=1) <= s.target_exempt_radius_m) & (
-        np.abs(rel @ axis) <= s.target_exempt_half_thickness_m)
+    target = np.linalg.norm(rel, axis=1) <= s.target_exempt_radius_m
+    if s.target_exempt_half_thickness_m is not None:
+        target &= np.abs(rel @ axis) <= s.target_exempt_half_thickness_m
     q = occ.points[~target]
     if s.head_model == "sphere":
         d = np.linalg.norm(pts[:, None] - q[None], axis=2)
