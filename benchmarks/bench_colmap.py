@@ -38,7 +38,7 @@ from leafprobe.config import KinematicsConfig, RigConfig
 from leafprobe.perception._calibrate import calibrate, pose_differences, scan_views
 from leafprobe.perception._colmap import colmap_cameras
 from leafprobe.perception._poses import robot_cameras
-from leafprobe.store import import_scan, open_scan
+from leafprobe.store import import_scan
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

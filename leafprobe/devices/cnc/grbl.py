@@ -14,8 +14,9 @@ What the driver does (``../shared/reference/robotics.md`` §3, §10):
   its ``ok`` means the planner has drained.
 - **Status.** ``?`` reports ``<State|MPos:...|...>`` are parsed by key (:func:`parse_status`:
   ``MPos``, or ``WPos`` plus the cached ``WCO``, ``Bf``, ``FS``, ``Pn``, ...). A position is only
-  believed when two consecutive reports agree and the machine is ``Idle``; the driver polls ``?``
-  while it waits for motion, to catch alarms early.
+  believed when three consecutive reports agree, the machine is ``Idle`` and the position lies in
+  grbl's machine space after homing (``[-$13x, 0]``; a report outside it is a corrupted one, e.g.
+  a lost ``-``); the driver polls ``?`` while it waits for motion, to catch alarms early.
 - **Position lost.** Moving before :meth:`GrblCNC.home` raises :class:`PositionLostError`; so does
   an ``ALARM:N``, a reset banner (``Grbl 1.1h ['$' for help]``), ``error:9`` (G-code locked), an
   ``Alarm`` state, or losing the serial connection. :meth:`GrblCNC.home` recovers from all of
@@ -102,6 +103,9 @@ _STATUS = re.compile(r"<([A-Za-z]+)(?::(\d))?((?:\|[A-Za-z]+:[^|<>]*)*)>")
 _BANNER = re.compile(r"Grbl \S+ \['\$' for help\]")
 _SETTING = re.compile(r"\$(\d+)=(-?\d+(?:\.\d+)?)")
 _REQUIRED_SETTINGS = (110, 111, 112, 120, 121, 122, 130, 131, 132)
+#: Consecutive ``Idle`` reports that must agree before a position is believed (two identical
+#: reports can lose the same byte; three in a row practically never do).
+_AGREEING_REPORTS = 3
 
 
 @dataclass(frozen=True)
@@ -553,14 +557,14 @@ class GrblCNC(DeviceBase):
     @require_connected
     @_exclusive
     def get_position(self) -> NDArray[np.float64]:
-        """Current position, (3,) metres, world frame (two agreeing ``Idle`` status reports).
+        """Current position, (3,) metres, world frame (three agreeing ``Idle`` reports in the travel).
 
         Raises
         ------
         PositionLostError
             Not homed, or the controller is in alarm or was reset.
         DeviceTimeoutError
-            No two agreeing reports within the retries.
+            No three agreeing, plausible reports within the retries.
         """
         self._require_homed()
         last: Exception | None = None
@@ -703,6 +707,16 @@ class GrblCNC(DeviceBase):
         steps = np.array([self.settings.get(k, 1000.0) for k in (100, 101, 102)])
         tol = 0.5 / steps + 1.5e-3  # half a step plus grbl's 3-decimal rounding
         return bool(np.all(np.abs(pos - target) <= tol))
+
+    def _in_machine_space(self, pos_mm: NDArray[np.float64]) -> bool:
+        """Whether a reported machine position (mm) can be true: after homing (``$22=1``, the only
+        way the driver moves) grbl's machine space is ``[-$130, 0] x [-$131, 0] x [-$132, 0]``."""
+        if not self.settings.get(22, 0) or not all(k in self.settings for k in (130, 131, 132)):
+            return True
+        travel = np.array([self.settings[k] for k in (130, 131, 132)])
+        steps = np.array([self.settings.get(k, 1000.0) for k in (100, 101, 102)])
+        tol = 0.5 / steps + 1.5e-3  # half a step plus grbl's 3-decimal rounding
+        return bool(np.all((pos_mm >= -travel - tol) & (pos_mm <= tol)))
 
     def _require_homed(self) -> None:
         if self._ser is None:
@@ -897,30 +911,42 @@ class GrblCNC(DeviceBase):
         return None
 
     def _settled_status(self, motion_s: float = 0.0) -> GrblStatus:
-        """Wait until grbl is ``Idle`` and two consecutive reports agree; return the second."""
+        """Wait until grbl is ``Idle`` and :data:`_AGREEING_REPORTS` consecutive reports agree on a
+        position inside the machine travel; return the last one.
+
+        A report that parses but puts the machine outside its travel (after homing grbl's whole
+        machine space is ``[-$13x, 0]``) is corrupted (a dropped ``-`` makes ``-201.975`` read
+        ``201.975``): it counts as a missing report. Several agreeing reports are needed because
+        the same byte can be lost from two identical reports in a row.
+        """
         deadline = self.clock.time() + 2.0 * motion_s + self.timeout_s
-        prev: GrblStatus | None = None
+        agreeing: list[NDArray[np.float64]] = []
         misses = 0
         while True:
             if self._stop_requested:
                 raise self._position_lost("stop() was called")
             self._write(b"?")
             status = self._wait_status(self.timeout_s)
+            pos = None if status is None else status.machine_position(self._wco)
+            if status is not None and pos is not None and not self._in_machine_space(pos):
+                self.log.debug("ignored a status report outside the machine travel: %s mm", pos)
+                status = None
             if status is None:
                 misses += 1
-                prev = None
+                agreeing = []
                 if misses > self.retries + 1:
                     raise _Desync("no status report")
                 continue
             if status.state == "Alarm":
                 raise self._position_lost("grbl is in the Alarm state")
-            pos = status.machine_position(self._wco)
             if status.state == "Idle" and pos is not None:
-                if prev is not None and np.allclose(prev.machine_position(self._wco), pos, atol=1e-6, rtol=0):
+                if agreeing and not np.allclose(agreeing[-1], pos, atol=1e-6, rtol=0):
+                    agreeing = []
+                agreeing.append(pos)
+                if len(agreeing) >= _AGREEING_REPORTS:
                     return status
-                prev = status
                 continue
-            prev = None
+            agreeing = []
             if status.state == "Hold" and status.substate == 0:
                 raise FirmwareError(f"{self.name}: grbl is in feed hold (Hold:0); resume with '~' or stop()")
             if self.clock.time() > deadline:

@@ -133,11 +133,11 @@ def test_connect_home_move_exact_bytes():
     assert cnc.settings[110] == 8000.0 and cnc.rx_buffer_bytes == 127
     ser.write.reset_mock()
     cnc.home()
-    assert _writes(ser) == [b"\x18", b"$G\n", b"$H\n", b"G21 G90\n", b"?", b"?"]
+    assert _writes(ser) == [b"\x18", b"$G\n", b"$H\n", b"G21 G90\n", b"?", b"?", b"?"]  # 3 agreeing reports
     np.testing.assert_allclose(cnc.get_position(), UPPER - 0.001)
     ser.write.reset_mock()
     cnc.move_to([0.3, 0.4, -0.1], speed=0.05)  # m, m/s -> mm (machine, G53), mm/min
-    assert _writes(ser) == [b"G53 G1 X-450.000 Y-350.000 Z-100.000 F3000\n", b"G4 P0\n", b"?", b"?"]
+    assert _writes(ser) == [b"G53 G1 X-450.000 Y-350.000 Z-100.000 F3000\n", b"G4 P0\n", b"?", b"?", b"?"]
     np.testing.assert_allclose(cnc.get_position(), [0.3, 0.4, -0.1])
 
 
@@ -329,6 +329,75 @@ def test_driver_over_a_pty():
 
 
 # --------------------------------------------------------------------------------- the faults
+def _drop_y_sign_of_status_reports(sim: FakeGrbl, count: int, drop: int = 0) -> list[str]:
+    """Fault plan: the next ``count`` status reports lose byte ``drop`` (0: the '-') of their y
+    coordinate on the wire (FaultInjector's ``drop``, made deterministic); returns the lines sent."""
+    emit, sent = sim.emit, []
+
+    def faulty(line: str) -> None:
+        head, sep, rest = line.partition("MPos:")
+        if sep and len(sent) < count:
+            x, y, tail = rest.split(",", 2)
+            if y.startswith("-"):
+                line = f"{head}MPos:{x},{y[:drop]}{y[drop + 1:]},{tail}"
+                sent.append(line)
+        emit(line)
+
+    sim.emit = faulty  # instance attribute: only this simulator misbehaves
+    return sent
+
+
+# The full-suite failure (seed 1, loaded machine): get_position() returned y = 0.951975 m (machine
+# +201.975 mm) while the machine was at y = 0.548025 m (-201.975 mm).
+FAILED_AT = np.array([0.21065, 0.548025, -0.136017])
+
+
+@pytest.mark.parametrize("count", [2, 3, 50])
+def test_status_reports_with_a_dropped_minus_are_never_believed(rig, count):
+    cnc, sim, _ = rig
+    cnc.home()
+    cnc.move_to(FAILED_AT)
+    sent = _drop_y_sign_of_status_reports(sim, count)
+    try:
+        position = cnc.get_position()
+    except DeviceTimeoutError:
+        assert count > 3  # every report corrupted: no reliable position, but never a wrong one
+    else:
+        np.testing.assert_allclose(position, FAILED_AT, atol=1e-5)
+    assert sent and "MPos:-539.350,201.975,-136.017" in sent[0]  # the faults really happened
+    np.testing.assert_allclose(_truth(sim), FAILED_AT, atol=1e-5)
+    if count <= 3:  # and a move that settles through corrupted reports succeeds where it really is
+        target = FAILED_AT + [0.01, 0.01, 0.0]
+        _drop_y_sign_of_status_reports(sim, count)
+        cnc.move_to(target)
+        np.testing.assert_allclose(_truth(sim), target, atol=1e-5)
+
+
+def test_two_identically_corrupted_reports_in_travel_are_not_believed(rig):
+    cnc, sim, _ = rig
+    cnc.home()
+    cnc.move_to(FAILED_AT)
+    sent = _drop_y_sign_of_status_reports(sim, 2, drop=2)  # -201.975 -> -21.975: inside the travel
+    np.testing.assert_allclose(cnc.get_position(), FAILED_AT, atol=1e-5)
+    assert len(sent) == 2 and "MPos:-539.350,-21.975,-136.017" in sent[0]
+
+
+def test_move_line_with_a_dropped_minus_is_a_soft_limit_alarm_not_a_move(rig):
+    cnc, sim, _ = rig
+    cnc.home()
+    cnc.move_to(FAILED_AT)
+    handle = sim.handle_line
+
+    def drop_y_sign(line: str) -> None:  # the '-' of Y is lost on the way to grbl
+        handle(line.replace("Y-", "Y", 1) if line.startswith("G53 G1") else line)
+
+    sim.handle_line = drop_y_sign
+    with pytest.raises(PositionLostError, match="alarm 2"):
+        cnc.move_to([0.3, 0.3, -0.1])  # machine Y-450.000 would become Y450.000, outside [-750, 0]
+    assert 2 in sim.alarms and not cnc.is_homed  # grbl's soft limit ($20=1) caught it, as real grbl
+    np.testing.assert_allclose(_truth(sim), FAILED_AT, atol=1e-5)  # and nothing moved
+
+
 def test_faults_at_5_percent_over_1000_commands_never_report_a_wrong_position():
     clock = SimClock()
     sim = FakeGrbl(clock=clock)
