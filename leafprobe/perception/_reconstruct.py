@@ -273,7 +273,7 @@ def cameras_from_json(data: dict, ids: list[str]) -> tuple[list[CameraPose], Cam
     if not isinstance(images, dict):
         raise InputDataError("cameras.json has no 'images' object; re-run `leafprobe reconstruct`")
     missing = [i for i in ids if i not in images]
-    if missing and poses != "cameras":
+    if missing:
         raise InputDataError(f"cameras.json has no camera for {len(missing)} image(s) (first: '{missing[0]}'); "
                              "re-run `leafprobe reconstruct --poses robot|colmap`")
     try:
@@ -376,7 +376,7 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     ids, images, approx, full_size = load_images(scan, scale=scale, progress=lambda d, t: tick())
     t0 = lap("load", t0)
     missing = [ids[i] for i in np.flatnonzero(~np.all(np.isfinite(approx), axis=1))]
-    if missing and poses != "cameras":
+    if missing:
         raise InputDataError(
             f"{len(missing)} image(s) of scan '{scan.id}' have no approximate_pose [x, y, z, pan, tilt] "
             f"(first: '{missing[0]}'); the robot poses are needed for carving and for aligning COLMAP"

@@ -262,3 +262,18 @@ def test_cli_reconstruct_json(tmp_path):
     assert (path / out["ply"]).is_file()
     bad = CliRunner().invoke(app, ["reconstruct", str(path), "--poses", "sfm"])
     assert bad.exit_code == 2 and "--poses must be one of" in bad.output
+
+
+def test_cameras_json_missing_an_image_is_a_clear_error():
+    from leafprobe.errors import InputDataError
+    from leafprobe.geometry import CameraIntrinsics, CameraPose, rotation_from_boresight
+    from leafprobe.perception._reconstruct import cameras_from_json
+
+    pose = CameraPose.look_from([0.1, 0.2, 0.0], rotation_from_boresight(0.3, -0.4))
+    intr = CameraIntrinsics(100, 80, 90.0, 90.0, 49.5, 39.5)
+    data = {"images": {"00000_rgb": {"camera_model": intr.to_colmap(), **pose.to_romi()}}}
+    poses, got, excluded, res = cameras_from_json(data, ["00000_rgb"])
+    np.testing.assert_allclose(poses[0].centre, [0.1, 0.2, 0.0], atol=1e-12)
+    assert got == intr and not excluded[0] and np.isnan(res[0])
+    with pytest.raises(InputDataError, match="no camera for 1 image.*'00001_rgb'"):
+        cameras_from_json(data, ["00000_rgb", "00001_rgb"])
