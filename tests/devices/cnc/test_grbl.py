@@ -329,7 +329,7 @@ def test_driver_over_a_pty():
 
 
 # --------------------------------------------------------------------------------- the faults
-def _drop_y_sign_of_status_reports(sim: FakeGrbl, count: int, drop: int = 0) -> list[str]:
+def _drop_a_byte_of_y_in_status_reports(sim: FakeGrbl, count: int, drop: int = 0) -> list[str]:
     """Fault plan: the next ``count`` status reports lose byte ``drop`` (0: the '-') of their y
     coordinate on the wire (FaultInjector's ``drop``, made deterministic); returns the lines sent."""
     emit, sent = sim.emit, []
@@ -357,7 +357,7 @@ def test_status_reports_with_a_dropped_minus_are_never_believed(rig, count):
     cnc, sim, _ = rig
     cnc.home()
     cnc.move_to(FAILED_AT)
-    sent = _drop_y_sign_of_status_reports(sim, count)
+    sent = _drop_a_byte_of_y_in_status_reports(sim, count)
     try:
         position = cnc.get_position()
     except DeviceTimeoutError:
@@ -368,7 +368,7 @@ def test_status_reports_with_a_dropped_minus_are_never_believed(rig, count):
     np.testing.assert_allclose(_truth(sim), FAILED_AT, atol=1e-5)
     if count <= 3:  # and a move that settles through corrupted reports succeeds where it really is
         target = FAILED_AT + [0.01, 0.01, 0.0]
-        _drop_y_sign_of_status_reports(sim, count)
+        _drop_a_byte_of_y_in_status_reports(sim, count)
         cnc.move_to(target)
         np.testing.assert_allclose(_truth(sim), target, atol=1e-5)
 
@@ -377,7 +377,7 @@ def test_two_identically_corrupted_reports_in_travel_are_not_believed(rig):
     cnc, sim, _ = rig
     cnc.home()
     cnc.move_to(FAILED_AT)
-    sent = _drop_y_sign_of_status_reports(sim, 2, drop=2)  # -201.975 -> -21.975: inside the travel
+    sent = _drop_a_byte_of_y_in_status_reports(sim, 2, drop=2)  # -201.975 -> -21.975: inside the travel
     np.testing.assert_allclose(cnc.get_position(), FAILED_AT, atol=1e-5)
     assert len(sent) == 2 and "MPos:-539.350,-21.975,-136.017" in sent[0]
 
