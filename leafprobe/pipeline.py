@@ -8,14 +8,16 @@ true leaves, and each measured leaf's stress ratio against its true physiologica
 
 from __future__ import annotations
 
+import json
 import logging
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any, Callable
 
 from leafprobe.config import Config
 from leafprobe.io import read_json
-from leafprobe.store import ANALYSIS, GROUND_TRUTH, open_scan
+from leafprobe.store import ANALYSIS, GROUND_TRUTH, MEASUREMENTS, open_scan
 
 logger = logging.getLogger(__name__)
 
@@ -104,11 +106,6 @@ def _leaf_table(scan: Any) -> list[dict[str, Any]]:
         truth = {int(leaf["id"]): leaf["physiology"]["state"]
                  for leaf in read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))}
         # which true leaf the simulated sensor faced, per found leaf (majority over locations)
-        import json
-        from collections import Counter
-
-        from leafprobe.store import MEASUREMENTS
-
         votes: dict[int, Counter] = {}
         for f in scan.get_fileset(MEASUREMENTS).get_files():
             lid = f.get_metadata("leaf_id")

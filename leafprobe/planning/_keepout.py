@@ -84,7 +84,7 @@ def crosses_exact(a: ArrayLike, b: ArrayLike, keepout: KeepOut) -> bool:
     d = b - a
     z0, z1 = keepout.z_m
     # s-interval where z(s) is in [z0, z1]
-    if d[2] == 0.0:
+    if abs(d[2]) <= 1e-12:  # level within a picometre: z is constant along the segment
         if not (z0 <= a[2] <= z1):
             return False
         lo, hi = 0.0, 1.0
