@@ -8,7 +8,7 @@ from typing import Any, Coroutine, TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["LoopThread", "parse_address", "ws_uri"]
+__all__ = ["LoopThread", "close_server", "parse_address", "ws_uri"]
 
 
 class LoopThread:
@@ -68,6 +68,29 @@ class LoopThread:
             self._thread.join(5.0)
         if not self._thread.is_alive():
             self.loop.close()
+
+
+def close_server(loop: LoopThread, server: Any, *, before: Any = None, wait_s: float = 3.0) -> None:
+    """Close a websockets ``server`` running on ``loop`` (best effort), then stop the loop.
+
+    ``before`` (a callable, e.g. closing a UDP transport) runs on the loop first. Errors during
+    shutdown are swallowed: closing must not hide the error that led to it.
+    """
+
+    async def _close() -> None:
+        if before is not None:
+            before()
+        server.close()
+        try:
+            await asyncio.wait_for(server.wait_closed(), wait_s)
+        except asyncio.TimeoutError:
+            pass
+
+    try:
+        loop.run(_close(), timeout=wait_s + 2.0)
+    except Exception:  # noqa: BLE001 - shutdown is best effort
+        pass
+    loop.stop()
 
 
 def parse_address(address: str, *, default_port: int | None = None) -> tuple[str, int]:

@@ -30,7 +30,7 @@ import threading
 from typing import Any
 
 from leafprobe.rcom._errors import LINK_CLOSED, RECEIVE_TIMEOUT, RcomConnectionError, RcomTimeoutError
-from leafprobe.rcom._loop import LoopThread, parse_address
+from leafprobe.rcom._loop import LoopThread, close_server, parse_address
 
 logger = logging.getLogger(__name__)
 
@@ -145,21 +145,7 @@ class RegistryServer:
         if self._loop is None:
             return
         server, udp, self._udp = self._server, self._udp, None
-
-        async def _close() -> None:
-            if udp is not None:
-                udp.close()
-            server.close()
-            try:
-                await asyncio.wait_for(server.wait_closed(), 3.0)
-            except asyncio.TimeoutError:
-                pass
-
-        try:
-            self._loop.run(_close(), timeout=5)
-        except Exception:  # noqa: BLE001
-            pass
-        self._loop.stop()
+        close_server(self._loop, server, before=udp.close if udp is not None else None)
         self._loop = None
 
     def __enter__(self) -> "RegistryServer":

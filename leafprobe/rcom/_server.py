@@ -46,7 +46,7 @@ from leafprobe.rcom._errors import (
     POSITION_LOST,
     RcomError,
 )
-from leafprobe.rcom._loop import LoopThread
+from leafprobe.rcom._loop import LoopThread, close_server
 
 logger = logging.getLogger(__name__)
 
@@ -243,20 +243,7 @@ class RcomServer:
         """Close every connection and stop serving (idempotent)."""
         if self._loop is None:
             return
-        server = self._server
-
-        async def _close() -> None:
-            server.close()
-            try:
-                await asyncio.wait_for(server.wait_closed(), 3.0)
-            except asyncio.TimeoutError:
-                pass
-
-        try:
-            self._loop.run(_close(), timeout=5)
-        except Exception:  # noqa: BLE001 - shutdown is best effort
-            logger.debug("%s: error while closing", self.name, exc_info=True)
-        self._loop.stop()
+        close_server(self._loop, self._server)
         self._loop = None
         for pool in (self._device_pool, self._side_pool):
             if pool is not None:
