@@ -85,10 +85,8 @@ def _plan_collisions(plan: dict, truth_pts, truth_ids, true_of: dict, settings, 
                     pts = np.concatenate([pts, extra, np.asarray(extra) + hop * axis])
                 d = final_clearance(others_cache[tl], pts, t["sensor"]["pan"], t["sensor"]["tilt"], settings, top_z)
             else:
-                from leafprobe.planning._core import rod_clearance
-
-                d = np.minimum(settings.head.clearance(full, pts, t["photo"]["pan"], t["photo"]["tilt"]),
-                               rod_clearance(full, pts, settings.head, top_z=top_z))
+                d = settings.head.pose_clearance(full, pts, np.full(len(pts), t["photo"]["pan"]),
+                                                 np.full(len(pts), t["photo"]["tilt"]), top_z=top_z, upper_m=1.0)
         m = float(np.min(d))
         worst = min(worst, m)
         hits += m < 0

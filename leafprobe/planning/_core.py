@@ -63,6 +63,11 @@ __all__ = ["PlannerSettings", "LeafPlan", "LeafGeometry", "plan_leaves", "move_s
 REASONS = ("invalid_input", "invalid_normal", "below_plant", "outside_workspace", "head_collision",
            "no_approach", "no_global_path")
 
+#: The smallest lift between locations (metres) tried where the configured ``hop_m`` does not fit
+#: under the leaves above: with the 3.5 mm gap the aperture stays 5.5 mm over the leaf while it
+#: moves across.
+MIN_HOP_M = 0.002
+
 #: Photo directions whose clearances are queried together (the search stops at the first that works).
 PHOTO_BATCH = 8
 
@@ -198,25 +203,12 @@ def move_seconds(length_m: float, speed_m_s: float, accel_m_s2: float) -> float:
     return length_m / speed_m_s + speed_m_s / accel_m_s2
 
 
-def rod_clearance(occ: Occupancy | None, g: NDArray, head: HeadModel, *, top_z: float,
-                  upper_m: float = 0.05) -> NDArray:
-    """Surface gap (metres) of the mount rod from gimbal centres ``g`` (N, 3) up to ``top_z``."""
-    g = np.atleast_2d(g)
-    if occ is None or not len(occ):
-        return np.full(len(g), upper_m)
-    top = g.copy()
-    top[:, 2] = np.maximum(top_z, g[:, 2])
-    r = head.mount_radius_m
-    return occ.segment_distance(g, top, upper_m=upper_m + r) - r
-
-
 def final_clearance(others: Occupancy | None, pts: NDArray, pan: float, tilt: float, s: PlannerSettings,
                     top_z: float) -> NDArray:
     """Surface clearance (metres; negative = contact) of the whole head (bodies and rod) at
     gimbal centres ``pts`` with the sensor angles, against the plant without the target leaf."""
     pts = np.atleast_2d(pts)
-    body = s.head.clearance(others, pts, pan, tilt)
-    return np.minimum(body, rod_clearance(others, pts, s.head, top_z=top_z))
+    return s.head.pose_clearance(others, pts, np.full(len(pts), pan), np.full(len(pts), tilt), top_z=top_z)
 
 
 def _turn(pan0: float, tilt0: float, pan1: float, tilt1: float, steps: int = 12) -> tuple[NDArray, NDArray]:
@@ -225,15 +217,27 @@ def _turn(pan0: float, tilt0: float, pan1: float, tilt1: float, steps: int = 12)
     return pan0 + t * shortest_delta(pan0, pan1), tilt0 + t * (tilt1 - tilt0)
 
 
-def _two_piece(e: NDArray, q: NDArray, p: NDArray, n: int) -> NDArray:
-    """``n`` waypoints on the polyline E -> Q -> P that include Q (so the moves follow it exactly)."""
-    l1, l2 = float(np.linalg.norm(q - e)), float(np.linalg.norm(p - q))
-    if l2 < 1e-6 or l1 < 1e-6:
-        return sample_curve(np.stack([e, p]), n, kind="linear")
-    k1 = int(np.clip(round((n - 1) * l1 / (l1 + l2)), 1, n - 2))  # segments on E -> Q
-    a = e + np.linspace(0.0, 1.0, k1 + 1)[:, None] * (q - e)
-    b = q + np.linspace(0.0, 1.0, n - k1)[1:, None] * (p - q)
-    return np.concatenate([a, b])
+def _polyline(corners: NDArray, n: int) -> NDArray:
+    """``n`` waypoints on the polyline through ``corners`` (M, 3) that include every corner (so the
+    moves follow it exactly); pieces shorter than a micrometre are dropped."""
+    c = [np.asarray(corners[0], dtype=float)]
+    for q in corners[1:]:
+        if np.linalg.norm(q - c[-1]) > 1e-6:
+            c.append(np.asarray(q, dtype=float))
+    if len(c) < 2:
+        return np.repeat(c[:1], n, axis=0)
+    c = np.array(c)
+    lengths = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    pieces = len(lengths)
+    if pieces > n - 1:
+        raise ValueError(f"a polyline of {pieces} pieces does not fit in {n} waypoints")
+    k = np.ones(pieces, dtype=int)  # segments per piece: one each, the rest by length
+    for _ in range(n - 1 - pieces):
+        k[int(np.argmax(lengths / k))] += 1
+    out = [c[:1]]
+    for j in range(pieces):
+        out.append(c[j] + np.linspace(0.0, 1.0, k[j] + 1)[1:, None] * (c[j + 1] - c[j]))
+    return np.concatenate(out)
 
 
 def _exempt(occ: Occupancy | None, c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings) -> Occupancy | None:
@@ -253,73 +257,153 @@ def _exempt(occ: Occupancy | None, c: NDArray, n: NDArray, geom: LeafGeometry, s
     return occ.excluding(c, s.target_exempt_radius_m, normal=n, half_thickness_m=None)
 
 
+def _lead_directions(d_s: NDArray, per_ring: int, rise_deg: float = 20.0) -> NDArray:
+    """Directions of the last piece into the sensor pose, out from it: along the sensor axis
+    first, then ``per_ring`` ways sideways (rising ``rise_deg`` from the tangent plane), for
+    coming in under or beside the leaves above."""
+    e1 = np.cross(d_s, [1.0, 0.0, 0.0] if abs(d_s[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d_s, e1)
+    phi = 2 * math.pi * np.arange(per_ring) / per_ring
+    side = np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2
+    rise = math.radians(rise_deg)
+    return np.vstack([d_s, math.cos(rise) * side + math.sin(rise) * d_s])
+
+
 def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others: Occupancy | None,
                  column: ColumnMap | None, cnc_ok, pan_hint: float, optic: float, top_z: float):
-    """The first sensor axis (nearest the normal) at which every location's pose, the hops and the
-    last piece keep the final margin: ``((d_s, pan, tilt, G, S, A), best)``, or ``(None, best)``
-    with the best clearance found (None: every pose outside the workspace). One batch of queries."""
+    """The first sensor axis (nearest the normal) and last piece (along the axis first, then
+    sideways) at which every location's pose, the hops and the last piece ``A -> H -> S`` keep
+    the final margin: ``((d_s, pan, tilt, G, S, A, H), best)``, or ``(None, best)`` with the
+    best clearance found (None: every pose outside the workspace). Two batches of queries.
+
+    ``H = S + hop d_s`` is where the last straight ``hop`` down the axis begins (``hop_m``, else
+    :data:`MIN_HOP_M` where that does not fit; the lift between locations), ``A`` is
+    ``sensor_lead_m`` out from ``H`` along the lead direction (:func:`_lead_directions`).
+    """
     head = s.head
     dirs = cone_directions(n, s.tolerance_deg, rings=s.tolerance_rings, per_ring=s.tolerance_per_ring)
-    cand, pts_all, pan_all, tilt_all, sizes = [], [], [], [], []
-    for d_s in dirs:
-        span, stilt = facing_angles(d_s, pan_hint=pan_hint)
-        stilt += math.pi
-        G = X + (s.sensor_gap_m + optic) * d_s
-        S = c + (s.sensor_gap_m + optic) * d_s
-        A = S + s.sensor_lead_m * d_s
-        pts = np.concatenate([G, G + s.hop_m * d_s, densify(np.stack([A, S]), s.check_step_m)])
-        cand.append(((d_s, span, stilt, G, S, A), bool(np.all(cnc_ok(pts)))))
-        pts_all.append(pts)
-        pan_all.append(np.full(len(pts), span))
-        tilt_all.append(np.full(len(pts), stilt))
-        sizes.append(len(pts))
-    inside_ws = np.array([k[1] for k in cand])
+
+    def gaps_of(groups: list[tuple[NDArray, float, float]]) -> NDArray:
+        """Smallest whole-head gap of each group of gimbal centres (at its angles)."""
+        P = np.concatenate([g[0] for g in groups])
+        pan = np.concatenate([np.full(len(g[0]), g[1]) for g in groups])
+        tilt = np.concatenate([np.full(len(g[0]), g[2]) for g in groups])
+        gap = head.clearance(others, P, pan, tilt)
+        # the rod: clear by clearance_m where the column map (whole plant) says so, else measured
+        rod = np.full(len(P), s.clearance_m)
+        slow = ~column.clear(P) if column is not None and s.clearance_m >= s.final_margin_m else np.ones(len(P), bool)
+        if slow.any():
+            rod[slow] = head.rod_clearance(others, P[slow], top_z=top_z)
+        return np.minimum.reduceat(np.minimum(gap, rod), np.cumsum([0] + [len(g[0]) for g in groups[:-1]]))
+
+    # the poses at the locations, the hops and the last hop down the axis, for every axis; the
+    # configured hop first, the smallest one after it (under leaves close above)
+    poses, at_groups = [], []
+    for hop in dict.fromkeys([s.hop_m, min(s.hop_m, MIN_HOP_M)]):
+        for d_s in dirs:
+            span, stilt = facing_angles(d_s, pan_hint=pan_hint)
+            stilt += math.pi
+            G = X + (s.sensor_gap_m + optic) * d_s
+            S = c + (s.sensor_gap_m + optic) * d_s
+            H = S + hop * d_s
+            at = np.concatenate([G, G + hop * d_s, densify(np.stack([H, S]), s.check_step_m)])
+            poses.append((d_s, span, stilt, G, S, H))
+            at_groups.append((at, span, stilt))
+    inside_ws = np.array([bool(np.all(cnc_ok(g[0]))) for g in at_groups])
     if not inside_ws.any():
         return None, None
-    P = np.concatenate(pts_all)
-    gap_pt = head.clearance(others, P, np.concatenate(pan_all), np.concatenate(tilt_all))
-    # the rod: clear by clearance_m where the column map (whole plant) says so, else measured
-    rod = np.full(len(P), s.clearance_m)
-    slow = ~column.clear(P) if column is not None and s.clearance_m >= s.final_margin_m else np.ones(len(P), bool)
-    if slow.any():
-        rod[slow] = rod_clearance(others, P[slow], head, top_z=top_z)
-    gaps = np.minimum.reduceat(np.minimum(gap_pt, rod), np.cumsum([0] + sizes[:-1]))
-    gaps[~inside_ws] = -np.inf
+    at_gap = gaps_of(at_groups)
+    at_gap[~inside_ws] = -np.inf
+    fit = np.flatnonzero(at_gap >= s.final_margin_m)
+    if not len(fit):
+        return None, float(np.max(at_gap))
+    # the last piece A -> H for the axes that fit, along the axis first, then sideways
+    cand, lead_groups = [], []
+    for k in fit:
+        d_s, span, stilt, G, S, H = poses[k]
+        for lead in _lead_directions(d_s, s.tolerance_per_ring):
+            A = H + s.sensor_lead_m * lead
+            lead_groups.append((densify(np.stack([A, H]), s.check_step_m), span, stilt))
+            cand.append(((d_s, span, stilt, G, S, A, H), k))
+    lead_gap = gaps_of(lead_groups)
+    lead_gap[~np.array([bool(np.all(cnc_ok(g[0]))) for g in lead_groups])] = -np.inf
+    gaps = np.minimum(lead_gap, at_gap[[k for _, k in cand]])
     ok = np.flatnonzero(gaps >= s.final_margin_m)
     if not len(ok):
         return None, float(np.max(gaps))
     return cand[int(ok[0])][0], float(gaps[ok[0]])
 
 
-def _other_targets(c: NDArray, n: NDArray, outline: NDArray, s: PlannerSettings, others: Occupancy | None,
-                   column: ColumnMap | None, optic: float, top_z: float, pan_hint: float, *,
-                   margin_m: float = 0.004, spread_m: float = 0.003, keep: int = 4):
-    """Other targets on the leaf, best first: points between the target and the outline at least
-    ``margin_m`` (+ ``spread_m``) inside it, each with four locations ``spread_m`` around it in the
-    tangent plane; ranked by the clearance of the body and the rod at the normal pose over the
-    point (one batch)."""
-    ring = densify(np.vstack([outline, outline[:1]]), 0.001)
-    cands = np.concatenate([c + a * (outline - c) for a in (0.25, 0.45, 0.65, 0.85)])
+def _local_normal(pts: NDArray, at: NDArray, n: NDArray, radius_m: float) -> NDArray:
+    """Unit normals (M, 3) of the leaf's points ``pts`` near each point of ``at`` (M, 3): the
+    smallest principal axis of the points within ``radius_m``, turned to the side of ``n``
+    (``n`` where fewer than 6 points are that close)."""
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(ring)
-    cands = cands[tree.query(cands)[0] >= margin_m + spread_m]
+    out = np.repeat(n[None], len(at), axis=0)
+    tree = cKDTree(pts)
+    for k, nb in enumerate(tree.query_ball_point(at, radius_m)):
+        if len(nb) < 6:
+            continue
+        q = pts[nb] - pts[nb].mean(axis=0)
+        w = np.linalg.eigh(q.T @ q)[1][:, 0]
+        out[k] = w if w @ n >= 0 else -w
+    return out
+
+
+def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, others: Occupancy | None,
+                   pan_hint: float, optic: float, top_z: float, *, margin_m: float = 0.003,
+                   spread_m: float = 0.0025, keep: int = 6, max_points: int = 80):
+    """Other targets on the leaf, best first: ``(point, locations, local normal)``, and the best
+    clearance (metres) of any of them.
+
+    Candidates are the leaf's own segmented points (at most ``max_points``) and points between
+    the target and the outline, at least ``margin_m`` (+ ``spread_m``) inside the outline, each
+    with its local normal (:func:`_local_normal`). Each is scored by the best clearance of the
+    whole head over the sensor axes of the tolerance cone around its local normal (one batch of
+    queries); the ``keep`` best distinct ones that keep the final margin come first, ranked by
+    their clearance beyond the margin plus their depth inside the outline (each counted up to
+    4 mm: small leaves are often reachable only near a tip that sticks out from under the
+    leaves above). The four extra locations lie ``spread_m`` around the point in its tangent
+    plane.
+    """
+    from scipy.spatial import cKDTree
+
+    outline = geom.outline
+    ring = densify(np.vstack([outline, outline[:1]]), 0.001)
+    cands = [c + a * (outline - c) for a in (0.25, 0.45, 0.65, 0.85)]
+    if geom.points is not None and len(geom.points):
+        cands.append(geom.points[::max(1, len(geom.points) // max_points)])
+    cands = np.concatenate(cands)
+    depth = cKDTree(ring).query(cands)[0]
+    keep_in = depth >= margin_m + spread_m
+    cands, depth = cands[keep_in], depth[keep_in]
     if not len(cands):
-        return []
-    span, stilt = facing_angles(n, pan_hint=pan_hint)
-    stilt += math.pi
-    g = cands + (s.sensor_gap_m + optic) * n
-    # the body and the rod only: the tilt fork's direction follows the sensor axis chosen later
-    a_, b_, r_ = s.head.capsules(g, span, stilt)[0]
-    body = others.segment_distance(a_, b_, upper_m=0.05 + r_) - r_ if others is not None and len(others) \
-        else np.full(len(g), 0.05)
-    quick = np.minimum(body, rod_clearance(others, g, s.head, top_z=top_z))
-    order = np.argsort(-quick)[:keep]
-    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    pattern = spread_m * np.array([[0, 0, 0], e1, -e1, e2, -e2])
-    return [(cands[k], cands[k] + pattern) for k in order if quick[k] >= s.final_margin_m]
+        return [], -math.inf
+    nrm = _local_normal(geom.points, cands, n, 2.5 * spread_m + margin_m) if geom.points is not None and len(
+        geom.points) else np.repeat(n[None], len(cands), axis=0)
+    dirs = [cone_directions(v, s.tolerance_deg, rings=1, per_ring=s.tolerance_per_ring) for v in nrm]
+    nd = len(dirs[0])
+    d_all = np.concatenate(dirs)
+    ang = np.array([facing_angles(d, pan_hint=pan_hint) for d in d_all])
+    g = np.repeat(cands, nd, axis=0) + (s.sensor_gap_m + optic) * d_all
+    clear = s.head.pose_clearance(others, g, ang[:, 0], ang[:, 1] + math.pi, top_z=top_z).reshape(len(cands), nd)
+    best = clear.max(axis=1)
+    score = np.minimum(best - s.final_margin_m, 0.004) + np.minimum(depth - margin_m - spread_m, 0.004)
+    order = np.lexsort((np.linalg.norm(cands - c, axis=1), -score))
+    out: list[tuple[NDArray, NDArray, NDArray]] = []
+    for k in order:
+        if best[k] < s.final_margin_m or len(out) >= keep:
+            break
+        if any(np.linalg.norm(cands[k] - o[0]) < 2 * spread_m for o in out):
+            continue
+        v = nrm[k]
+        e1 = np.cross(v, [1.0, 0.0, 0.0] if abs(v[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(v, e1)
+        out.append((cands[k], cands[k] + spread_m * np.array([[0, 0, 0], e1, -e1, e2, -e2]), v))
+    return out, float(best.max())
 
 
 def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, ws: Workspace,
@@ -341,11 +425,21 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
     found = _sensor_axis(c, X, n, s, others, column, cnc_ok, pan_hint, optic, top_z)
     if found[0] is None and geom.outline is not None and len(geom.outline) >= 3:
         # ---- 1b. the target elsewhere on the leaf: where the head fits over its exposed part
-        for c2, X2 in _other_targets(c, n, geom.outline, s, others, column, optic, top_z, pan_hint):
-            again = _sensor_axis(c2, X2, n, s, others, column, cnc_ok, pan_hint, optic, top_z)
+        elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z)
+        best = max(-math.inf if found[1] is None else found[1], best_elsewhere)
+        for c2, X2, n2 in elsewhere:
+            # five locations, closer together, then three, then the point alone: a tip that sticks
+            # out from under the leaves above may hold fewer
+            for X3 in (X2, c2 + 0.6 * (X2 - c2), X2[:3], X2[:1]):
+                again = _sensor_axis(c2, X3, n2, s, others, column, cnc_ok, pan_hint, optic, top_z)
+                if again[0] is not None:
+                    break
+                best = max(best, -math.inf if again[1] is None else again[1])
             if again[0] is not None:
-                c, X, found = c2, X2, again
+                c, X, found = c2, X3, again
                 break
+        if found[0] is None and math.isfinite(best):
+            found = (None, best)
     if found[0] is None:
         if found[1] is None:
             return ("outside_workspace", "every sensor pose (normal and tolerance cone) lies outside the CNC "
@@ -355,7 +449,7 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
                 f"at every sensor pose within {s.tolerance_deg:.1f} degrees of the normal, over the whole leaf, the "
                 f"head would come within {best_final * 1000:.1f} mm of another part of the plant (needs "
                 f"{s.final_margin_m * 1000:.0f} mm)", best_final)
-    d_s, span, stilt, G, S, A = found[0]
+    d_s, span, stilt, G, S, A, H = found[0]
     # ---- 2. photo pose, stereo partner, turn to the sensor angles, leg P -> A (one batch)
     reasons = []
     z_top = float(ws.bounds[2, 1])
@@ -426,8 +520,8 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
             reasons.append("no_approach")
             continue
         e = E[good[0]]
-        w = _two_piece(e, q, pg, s.waypoints)
-        final = _two_piece(pg, A, S, s.waypoints)
+        w = _polyline(np.stack([e, q, pg]), s.waypoints)
+        final = _polyline(np.stack([pg, A, H, S]), s.waypoints)
         locs = [] if geom.locations is None else [{"position": np.round(g, 6).tolist(), "pan": span, "tilt": stilt,
                  "point_m": np.round(x, 6).tolist(),
                  "gap_mm": round(sensor_gap(g - optic * boresight(span, stilt), -boresight(span, stilt), x,
@@ -628,7 +722,8 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
             "sensor": {"position": np.round(sg, 6).tolist(), "pan": span, "tilt": stilt},
             "sensor_gap_mm": round(p.gap_m * 1000.0, 3),
             "approach_angle_deg": round(math.degrees(math.acos(float(np.clip(p.axis @ p.normal, -1, 1)))), 3),
-            "hop_mm": round(s.hop_m * 1000.0, 3),
+            "hop_mm": round(float((p.final[-2] - p.final[-1]) @ p.axis) * 1000.0, 3)
+            if len(p.final) >= 2 else round(s.hop_m * 1000.0, 3),
             "locations": p.locations,
         })
         prev_node, prev_leaf = k, p.leaf_id

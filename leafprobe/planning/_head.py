@@ -15,7 +15,10 @@ centre G is (``docs/architecture.md`` has a figure):
   per pose: the rod at (x, y) above height z is clear by ``margin`` when no occupied point within
   ``mount_radius_m + margin`` of (x, y) lies above z.
 
-Clearances are surface gaps (negative: contact) against an :class:`Occupancy`.
+Clearances are surface gaps (negative: contact) against an :class:`Occupancy`: of the turning
+bodies (:meth:`HeadModel.clearance`), of the rod (:meth:`HeadModel.rod_clearance`) and of the
+whole head (:meth:`HeadModel.pose_clearance`); every one of them is measured with
+:meth:`Occupancy.segment_distance` of the body's axis.
 """
 
 from __future__ import annotations
@@ -86,6 +89,25 @@ class HeadModel:
                 exact = np.minimum(exact, occ.segment_distance(a, b, upper_m=upper_m + r) - r)
             out[near] = exact
         return out
+
+    def rod_clearance(self, occ: Occupancy | None, g: ArrayLike, *, top_z: float,
+                      upper_m: float = 0.05) -> NDArray[np.float64]:
+        """Surface gap (metres, capped at ``upper_m``) of the mount rod from gimbal centres ``g``
+        (N, 3) up to ``top_z`` (it never needs to be tested above the plant's top + ``upper_m``)."""
+        g = np.atleast_2d(np.asarray(g, dtype=float))
+        if occ is None or not len(occ):
+            return np.full(len(g), upper_m)
+        r = self.mount_radius_m
+        top = g.copy()
+        top[:, 2] = np.maximum(min(top_z, float(occ.points[:, 2].max()) + occ.cell_m + upper_m + r), g[:, 2])
+        return occ.segment_distance(g, top, upper_m=upper_m + r) - r
+
+    def pose_clearance(self, occ: Occupancy | None, g: ArrayLike, pan: ArrayLike, tilt: ArrayLike, *,
+                       top_z: float, upper_m: float = 0.02) -> NDArray[np.float64]:
+        """Surface gap (metres, capped at ``upper_m``) of the whole head, the turning bodies and
+        the rod up to ``top_z``, at gimbal centres ``g`` (N, 3) with world angles (N,)."""
+        return np.minimum(self.clearance(occ, g, pan, tilt, upper_m=upper_m),
+                          self.rod_clearance(occ, g, top_z=top_z, upper_m=upper_m))
 
 
 class ColumnMap:
