@@ -52,7 +52,7 @@ from leafprobe.planning._head import ColumnMap, HeadModel
 from leafprobe.planning._keepout import KeepOut, inside
 from leafprobe.planning._occupancy import Occupancy, densify
 from leafprobe.planning._order import solve_order, tour_cost
-from leafprobe.planning._paths import Route, polyline_length, route, sample_curve
+from leafprobe.planning._paths import Route, polyline_length, route
 from leafprobe.planning._poses import cone_directions, facing_angles, photo_pose, sensor_gap, unit_normal
 
 logger = logging.getLogger(__name__)
