@@ -264,3 +264,53 @@ def test_a_half_covered_leaf_is_measured_on_its_exposed_half():
     assert np.all(pts[:, 0] > c[0] + 0.005)  # the body (r 15 mm) + margin stays off the plate edge
     assert np.all(np.linalg.norm(pts[:, :2] - c[:2], axis=1) <= 0.03 - 0.004 + 1e-9)
     assert np.allclose(t["surface_m"], pts[0])
+
+
+def test_a_leaf_close_above_makes_the_last_piece_come_in_sideways():
+    from leafprobe.planning import Occupancy
+    from leafprobe.planning._core import LeafGeometry
+
+    # a round leaf (r 30 mm) with a neighbour beside it, 60 mm up (x < -30 mm): the head fits at
+    # the sensor pose, but 30 mm up the sensor axis its tilt fork (along x here) would hit it
+    c = np.array([0.375, 0.27, -0.25])
+    th = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    outline = c + 0.03 * np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], 1)
+    rng = np.random.default_rng(0)
+    rr, aa = 0.03 * np.sqrt(rng.random(600)), 2 * np.pi * rng.random(600)
+    leaf = c + np.stack([rr * np.cos(aa), rr * np.sin(aa), np.zeros_like(rr)], 1)
+    xs, ys = np.meshgrid(np.linspace(-0.09, -0.03, 25), np.linspace(-0.06, 0.06, 49))
+    plate = np.stack([c[0] + xs.ravel(), c[1] + ys.ravel(), np.full(xs.size, c[2] + 0.06)], 1)
+    occ = Occupancy(np.concatenate([leaf, plate]), cell_m=0.0)
+    locs = c + np.array([[0, 0, 0], [0.003, 0, 0], [-0.003, 0, 0], [0, 0.003, 0], [0, -0.003, 0]])
+    geom = LeafGeometry(locs, np.tile([0, 0, 1.0], (5, 1)), outline, points=leaf)
+    s = PlannerSettings(keepout=KeepOut((0.375, 0.35)))
+    plan = plan_leaves([0], [c], [[0, 0, 1.0]], settings=s, workspace=Workspace(), kinematics=HeadKinematics(),
+                       occupancy=occ, geometry=[geom])
+    assert [t["leaf_id"] for t in plan["targets"]] == [0], plan["unreachable"]
+    t = plan["targets"][0]
+    (final,) = [np.asarray(g["waypoints"]) for g in plan["segments"] if g["to_pose"] == "sensor"]
+    axis = (np.asarray(t["sensor"]["position"]) - np.asarray(t["surface_m"]))
+    axis /= np.linalg.norm(axis)
+    rel = final - final[-1]
+    off_axis = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+    hop = t["hop_mm"] / 1000.0
+    # the last hop is straight down the axis, the piece before it comes in from the side
+    near = (rel @ axis) <= hop + 1e-9
+    assert np.all(off_axis[near] < 1e-4)
+    h = final[-1] + hop * axis
+    last = np.linalg.norm(final - h, axis=1) <= s.sensor_lead_m + 1e-6  # the last piece A -> H -> S
+    k = np.flatnonzero(last)[0]
+    corner = final[k]  # A: where the last piece starts, 30 mm from H and from the side
+    assert np.linalg.norm(corner - h) == pytest.approx(s.sensor_lead_m, abs=1e-5)
+    assert np.linalg.norm((corner - h) - ((corner - h) @ axis) * axis) > 0.02
+    # the whole head (bodies and rod) keeps the final margin from the plate along the last piece and
+    # at every location (brute force, independent of the planner's queries)
+    pts = densify(final[k:], 0.001)
+    gap = _head_gap(plate, pts, t["sensor"]["pan"], t["sensor"]["tilt"], s, 0.0, top_z=float(Workspace().bounds[2, 1]))
+    assert gap >= s.final_margin_m - 0.0015  # the sampled queries are conservative to half their step
+    for q in t["locations"]:
+        g = np.asarray(q["position"])[None]
+        assert _head_gap(plate, np.concatenate([g, g + hop * axis]), q["pan"], q["tilt"], s, 0.0) >= \
+            s.final_margin_m - 0.0015
+    pts_loc = np.array([q["point_m"] for q in t["locations"]])
+    assert np.all(np.linalg.norm(pts_loc[:, :2] - c[:2], axis=1) <= 0.03 - 0.003 + 1e-9)
