@@ -68,10 +68,12 @@ from numpy.typing import ArrayLike, NDArray
 from leafprobe.acquisition._journal import Journal
 from leafprobe.acquisition._plan_check import check_scan_plan
 from leafprobe.clock import Clock, RealClock
+from leafprobe.config import PlanParams
 from leafprobe.errors import InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
 from leafprobe.io import read_json
 from leafprobe.locks import rig_lock
+from leafprobe.planning import scan_replanner
 from leafprobe.store import MEASUREMENTS, PLAN, Scan, open_scan, stage
 
 logger = logging.getLogger(__name__)
@@ -245,6 +247,7 @@ def probe(
                                  "`leafprobe plan` lists the planned leaves")
         targets = [t for t in targets if int(t["leaf_id"]) in wanted]
     visits, tail = _visits(plan)
+    replan = scan_replanner(scan, plan_params or PlanParams(), kinematics, rig.cnc.workspace)
     session = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
     journal = Journal.open(scan, session)
     done_before = journal.done_leaves()
@@ -268,7 +271,7 @@ def probe(
             attempt = journal.attempts(leaf_id) + 1
             journal.record("start", leaf_id=leaf_id, attempt=attempt)
             ctx = _LeafRun(scan, rig, kinematics, target, journal, session, attempt, clock, settle_s, speed_m_s,
-                           max_correction_m)
+                           max_correction_m, replan)
             skip = None
             for seg in visits.get(leaf_id, []):
                 kind, to_pose = seg.get("kind"), seg.get("to_pose")
@@ -317,6 +320,10 @@ def probe(
     )
 
 
+#: ``replan(target, shifts_m) -> (new target, last leg) | None``: :func:`leafprobe.planning.scan_replanner`.
+Replanner = Callable[[dict, NDArray[np.float64]], "tuple[dict, NDArray[np.float64]] | None"]
+
+
 def _follow(rig: Any, kinematics: HeadKinematics, seg: dict, route: Route | None, speed: float | None,
             leaf_id: int | None) -> None:
     """Travel one planned segment; if the robot is not at its start, route to its end instead."""
@@ -344,13 +351,16 @@ class _LeafRun:
 
     def __init__(self, scan: Scan, rig: Any, kinematics: HeadKinematics, target: dict, journal: Journal,
                  session: str, attempt: int, clock: Clock, settle_s: float, speed_m_s: float | None,
-                 max_correction_m: float) -> None:
+                 max_correction_m: float, replan: Replanner | None = None) -> None:
         self.scan, self.rig, self.kin, self.target, self.journal = scan, rig, kinematics, target, journal
         self.session, self.attempt, self.clock, self.settle_s, self.speed = session, attempt, clock, settle_s, speed_m_s
         self.max_correction_m = max_correction_m
+        self.replan = replan
         self.leaf_id = int(target["leaf_id"])
         self.images: list[tuple[NDArray[np.uint8], Any]] = []
         self.correction = None  # (K,) metres along the sensor axis, NaN = not measured
+        self.moved = None  # (K,) metres: where a re-planned leaf's surface was found (recorded with the traces)
+        self.final = None  # the re-planned last leg (gimbal centres), photo pose -> sensor pose
 
     def _shoot(self, name: str, pose: dict) -> None:
         from leafprobe.io import encode_jpeg
@@ -393,6 +403,8 @@ class _LeafRun:
         """Travel the approach leg only down to ``hop`` above the highest corrected location (so a
         leaf found higher than planned is never pressed), or the retreat leg from where the head is."""
         w = np.asarray(seg["waypoints"], dtype=float)
+        if self.final is not None:  # re-planned: the new last leg (and back along it)
+            w = self.final if seg.get("kind") == "approach" else self.final[::-1]
         axis = self._axis()
         s_pose = np.asarray(self.target["sensor"]["position"], dtype=float)
         rel = w - s_pose
@@ -448,7 +460,35 @@ class _LeafRun:
             return None
         if not check.on_leaf[0] or not np.isfinite(check.correction_m[0]):
             return "no_leaf_at_target"
-        return "leaf_moved"
+        return self._replan(check.correction_m, check.on_leaf, self.max_correction_m + 0.004)
+
+    def _replan(self, found_m: NDArray[np.float64], on_leaf: NDArray[np.bool_], window_m: float) -> str | None:
+        """The leaf moved beyond the limit but is seen: plan its sensor approach again at the
+        surface the stereo pair found (``found_m`` along the axis per location, NaN: none);
+        None when that worked (the target is updated in place), else ``"leaf_moved"``.
+
+        Only locations on the leaf and found inside the search window (a best match at its end
+        is no measurement) count; the first location must be one of them.
+        """
+        found_m = np.where(on_leaf & (np.abs(found_m) < window_m - 1e-4), found_m, np.nan)
+        if not np.isfinite(found_m[0]):
+            return "leaf_moved"
+        res = self.replan(self.target, found_m) if self.replan is not None and self.target.get("locations") else None
+        if res is None:
+            return "leaf_moved"
+        new, final = res
+        kept = [k for k in range(len(found_m)) if np.isfinite(found_m[k])]
+        self.target.clear()
+        self.target.update(new)  # the caller aims with the same dict
+        self.final = np.asarray(final, dtype=float)
+        self.correction = np.zeros(len(new["locations"]))
+        self.moved = found_m[kept]
+        self.journal.record("replanned", leaf_id=self.leaf_id, attempt=self.attempt,
+                            moved_mm=[round(float(v) * 1000.0, 3) for v in self.moved],
+                            sensor=new["sensor"])
+        logger.info("leaf %d moved by %.1f mm: its approach was planned again", self.leaf_id,
+                    float(self.moved[0]) * 1000.0)
+        return None
 
     def measure(self, protocol: Any, *, locations: int, radius_m: float) -> int:
         """Run the protocol at every location (each trace stored before moving on); the count."""
@@ -487,7 +527,9 @@ class _LeafRun:
                 if locs and locs[k].get("point_m") is not None else None
             self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", {
                 "leaf_id": self.leaf_id, "location": k, "offset_m": (goal - sensor_g).tolist(), "protocol": name,
-                "gap_mm": gaps[k], "correction_mm": round(float(corr[k]) * 1000.0, 3), "location_m": spot,
+                "gap_mm": gaps[k], "correction_mm": round(float(corr[k] if self.moved is None else self.moved[k])
+                                                          * 1000.0, 3), "location_m": spot,
+                "replanned": self.moved is not None,
                 "session": self.journal.session, "attempt": self.attempt,
             })
             self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)

@@ -50,6 +50,7 @@ name                        what
 :func:`photo_pose`          photo pose for a leaf; :func:`sensor_pose` the sensor pose
 :func:`route`               one validated global move (avoidance arc / raised midpoint, spline)
 :func:`scan_router`         ``route`` bound to a scan's keep-out, occupancy and head clearance
+:func:`scan_replanner`      ``replan(target, shifts_m)``: a moved leaf's sensor approach, again
 :func:`solve_order`         leaf order (Held-Karp, 2-opt + Or-opt)
 :func:`plan_paper`          the published planner (baseline); :func:`count_collisions`
 ==========================  ===============================================================
@@ -62,12 +63,13 @@ from leafprobe.planning._occupancy import Occupancy
 from leafprobe.planning._order import solve_order
 from leafprobe.planning._paper import count_collisions, plan_paper
 from leafprobe.planning._paths import route
-from leafprobe.planning._plan import plan, scan_router
+from leafprobe.planning._plan import plan, scan_replanner, scan_router
 from leafprobe.planning._poses import photo_pose, sensor_pose
 
 __all__ = [
     "plan",
     "scan_router",
+    "scan_replanner",
     "plan_leaves",
     "PlannerSettings",
     "LeafGeometry",

@@ -57,7 +57,8 @@ from leafprobe.planning._poses import cone_directions, facing_angles, photo_pose
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["PlannerSettings", "LeafPlan", "LeafGeometry", "plan_leaves", "move_seconds", "DEFAULT_TOLERANCE_DEG"]
+__all__ = ["PlannerSettings", "LeafPlan", "LeafGeometry", "plan_leaves", "replan_moved_leaf", "move_seconds",
+           "DEFAULT_TOLERANCE_DEG"]
 
 #: Reasons a leaf is unreachable (``unreachable[*].reason``).
 REASONS = ("invalid_input", "invalid_normal", "below_plant", "outside_workspace", "head_collision",
@@ -447,8 +448,9 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
         best_final = found[1]
         return ("head_collision",
                 f"at every sensor pose within {s.tolerance_deg:.1f} degrees of the normal, over the whole leaf, the "
-                f"head would come within {best_final * 1000:.1f} mm of another part of the plant (needs "
-                f"{s.final_margin_m * 1000:.0f} mm)", best_final)
+                f"head (at the locations, the hops and the last piece in) would come closer than "
+                f"{s.final_margin_m * 1000:.0f} mm to another part of the plant (closest clearance of one sensor "
+                f"pose: {best_final * 1000:.1f} mm)", best_final)
     d_s, span, stilt, G, S, A, H = found[0]
     # ---- 2. photo pose, stereo partner, turn to the sensor angles, leg P -> A (one batch)
     reasons = []
@@ -766,3 +768,84 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
         "estimated_seconds": round(seconds, 3),
         "min_clearance_mm": min_clear,
     }
+
+
+def replan_moved_leaf(target: dict, shifts_m: ArrayLike, *, settings: PlannerSettings, workspace: Workspace,
+                      kinematics: HeadKinematics, occupancy: Occupancy | None,
+                      geometry: LeafGeometry | None = None) -> tuple[dict, NDArray[np.float64]] | None:
+    """The sensor approach of a leaf that moved since the scan, planned again at its new surface.
+
+    Parameters
+    ----------
+    target : dict
+        The leaf's entry of ``plan.json`` (``targets[*]``, with ``locations``).
+    shifts_m : (K,) array_like
+        Where the stereo pair found the surface under each location, metres along the planned
+        sensor axis (out of the leaf) from the planned point; NaN where it found none.
+    settings, workspace, kinematics, occupancy, geometry
+        As for :func:`plan_leaves` (the occupancy of the scan; ``geometry`` the leaf's, for its
+        exemption).
+
+    Returns
+    -------
+    (dict, (M, 3) ndarray) or None
+        A copy of ``target`` whose sensor pose and locations lie at the moved surface (the
+        locations the stereo pair found; the sensor axis, the hop and the last piece searched
+        again with the exact head model, as in :func:`plan_leaves`), and the gimbal-centre
+        waypoints of the new last leg from the photo pose to the sensor pose (the leg and the
+        turn at the photo pose keep ``clearance_m`` from the whole plant). None when no
+        location was found or no approach keeps the margins: the leaf is then skipped.
+    """
+    s = settings
+    shifts = np.asarray(shifts_m, dtype=float).reshape(-1)
+    locs = target.get("locations") or []
+    found = np.flatnonzero(np.isfinite(shifts[:len(locs)]))
+    if not len(locs) or not len(found):
+        return None
+    se = target["sensor"]
+    axis = boresight(se["pan"], se["tilt"])
+    X = np.array([locs[k]["point_m"] for k in found], dtype=float) + shifts[found, None] * axis
+    n = unit_normal(target["normal"])
+    if n is None:
+        return None
+    geom = geometry or LeafGeometry()
+    c0 = np.asarray(target["surface_m"], dtype=float)
+    others = _exempt(occupancy, c0, n, geom, s)
+    if others is not None and len(others):  # the leaf's new place is the leaf too
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(X).query(others.points, distance_upper_bound=s.exempt_pad_m + 0.01)
+        others = Occupancy(others.points[~np.isfinite(d)], cell_m=others.cell_m)
+    optic = kinematics.optic_offset_m
+    top_z = float(workspace.bounds[2, 1]) + 0.05
+    ko = s.keepout
+    pan_hint = (float(ko.azimuth(X[0])[0]) if ko.radial(X[0])[0] > 1e-6 else 0.0) + math.pi
+    # the tolerance cone around the planned axis (within the tolerance of the leaf's normal there)
+    res, _ = _sensor_axis(X[0], X, axis, s, others, None,
+                          lambda g: workspace.contains(kinematics.cnc_position(np.atleast_2d(g))),
+                          pan_hint, optic, top_z)
+    if res is None:
+        return None
+    d_s, span, stilt, G, S, A, H = res
+    ph = target["photo"]
+    pg = np.asarray(ph["position"], dtype=float)
+    leg = densify(np.stack([pg, A]), s.check_step_m)
+    tp, tt = _turn(ph["pan"], ph["tilt"], span, stilt)
+    pts = np.concatenate([np.repeat(pg[None], len(tp), 0), leg])
+    pans = np.concatenate([tp, np.full(len(leg), span)])
+    tilts = np.concatenate([tt, np.full(len(leg), stilt)])
+    if not np.all(workspace.contains(kinematics.cnc_position(leg))):
+        return None
+    if occupancy is not None and float(np.min(s.head.pose_clearance(occupancy, pts, pans, tilts, top_z=top_z))) \
+            < s.clearance_m:
+        return None
+    new = dict(target)
+    new["sensor"] = {"position": np.round(S, 6).tolist(), "pan": span, "tilt": stilt}
+    new["surface_m"] = np.round(X[0], 6).tolist()
+    new["hop_mm"] = round(float((H - S) @ d_s) * 1000.0, 3)
+    new["locations"] = [{"position": np.round(g, 6).tolist(), "pan": span, "tilt": stilt,
+                         "point_m": np.round(x, 6).tolist(),
+                         "gap_mm": round(sensor_gap(g - optic * boresight(span, stilt), -boresight(span, stilt), x, d_s)
+                                         * 1000.0, 3)}
+                        for g, x in zip(G, X)]
+    return new, _polyline(np.stack([pg, A, H, S]), s.waypoints)

@@ -11,6 +11,7 @@ import numpy as np
 
 from leafprobe import io
 from leafprobe.config import PlanParams, RigConfig
+from leafprobe.geometry import HeadKinematics, Workspace
 from leafprobe.errors import FilesetMissingError, InputDataError
 from leafprobe.planning._core import LeafGeometry, PlannerSettings, plan_leaves
 from leafprobe.planning._occupancy import Occupancy
@@ -18,7 +19,7 @@ from leafprobe.store import GROUND_TRUTH, LEAVES, PLAN, POINTCLOUD, File, Filese
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["plan", "read_leaves", "read_leaf_geometry", "read_occupancy", "PLAN_KEYS"]
+__all__ = ["plan", "scan_router", "scan_replanner", "read_leaves", "read_leaf_geometry", "read_occupancy", "PLAN_KEYS"]
 
 #: The keys of ``plan.json``, exactly.
 PLAN_KEYS = ("targets", "segments", "unreachable", "path_length_m", "estimated_seconds", "min_clearance_mm")
@@ -204,6 +205,28 @@ def scan_router(scan: Scan, params: PlanParams, rig_config: RigConfig
                      column=column).waypoints
 
     return router
+
+
+def scan_replanner(scan: Scan, params: PlanParams, kinematics: HeadKinematics, workspace: Workspace
+                   ) -> Callable[[dict, np.ndarray], tuple[dict, np.ndarray] | None]:
+    """A re-planner of moved leaves for a scan: ``replan(target, shifts_m)`` (see
+    :func:`~leafprobe.planning._core.replan_moved_leaf`), with the occupancy, the leaf geometry
+    and the settings :func:`plan` uses. The occupancy and geometry are read on the first call."""
+    from leafprobe.planning._core import replan_moved_leaf
+
+    kin = kinematics
+    settings = PlannerSettings.from_params(params, center_xy=_center(scan, params), speed_m_s=0.05,
+                                           optic_offset_m=kin.optic_offset_m)
+    cache: dict[str, Any] = {}
+
+    def replan(target: dict, shifts_m: np.ndarray) -> tuple[dict, np.ndarray] | None:
+        if not cache:
+            cache["occ"] = read_occupancy(scan, cell_m=params.occupancy_cell_m)[0]
+            cache["geo"] = read_leaf_geometry(scan) if scan.has_fileset(LEAVES) else {}
+        return replan_moved_leaf(target, shifts_m, settings=settings, workspace=workspace, kinematics=kin,
+                                 occupancy=cache["occ"], geometry=cache["geo"].get(int(target["leaf_id"])))
+
+    return replan
 
 
 @stage("plan")

@@ -1,4 +1,5 @@
-"""``plan.png``: top and side views of a plan (keep-out, cloud, leaves with normals, paths)."""
+"""``plan.png``: top and side views of a plan (keep-out, cloud, leaves with normals, paths), and a
+close-up side view of the plant with the local legs (photo -> sensor) and the measured spots."""
 
 from __future__ import annotations
 
@@ -16,14 +17,15 @@ _COLOURS = {"global": "tab:blue", "approach": "tab:green", "retreat": "tab:orang
 def plot_plan(plan: dict, *, centroids: ArrayLike, normals: ArrayLike, keepout_center_xy: tuple[float, float],
               keepout_radius_m: float, keepout_z_m: tuple[float, float], avoid_radius_m: float,
               cloud: ArrayLike | None = None, max_cloud_points: int = 4000) -> bytes:
-    """PNG bytes of the plan seen from above (x, y) and from the side (x, z), metres."""
+    """PNG bytes of the plan seen from above (x, y), from the side (x, z) and, close up, the plant
+    from the side with the local legs of every reachable leaf (metres)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(12, 6), dpi=100)
-    top, side = fig.subplots(1, 2)
+    fig = Figure(figsize=(18, 6), dpi=100)
+    top, side, close = fig.subplots(1, 3)
     cx, cy = keepout_center_xy
     th = np.linspace(0, 2 * math.pi, 200)
     top.plot(cx + keepout_radius_m * np.cos(th), cy + keepout_radius_m * np.sin(th), "r-", lw=1, label="keep-out")
@@ -37,6 +39,7 @@ def plot_plan(plan: dict, *, centroids: ArrayLike, normals: ArrayLike, keepout_c
             p = p[np.random.default_rng(0).choice(len(p), max_cloud_points, replace=False)]
         top.scatter(p[:, 0], p[:, 1], s=0.5, c="0.6", label="plant")
         side.scatter(p[:, 0], p[:, 2], s=0.5, c="0.6")
+        close.scatter(p[:, 0], p[:, 2], s=1, c="0.6")
     c = np.asarray(centroids, dtype=float).reshape(-1, 3)
     n = np.asarray(normals, dtype=float).reshape(-1, 3)
     ok = np.all(np.isfinite(c), axis=1) & np.all(np.isfinite(n), axis=1)
@@ -54,9 +57,23 @@ def plot_plan(plan: dict, *, centroids: ArrayLike, normals: ArrayLike, keepout_c
         seen.add(kind)
         top.plot(w[:, 0], w[:, 1], "-", color=_COLOURS.get(kind, "k"), lw=0.8, marker=".", ms=2, label=lab)
         side.plot(w[:, 0], w[:, 2], "-", color=_COLOURS.get(kind, "k"), lw=0.8, marker=".", ms=2)
+        if kind == "approach":
+            close.plot(w[:, 0], w[:, 2], "-", color="tab:green" if seg["to_pose"] == "sensor" else "tab:olive",
+                       lw=1.0, marker=".", ms=2)
     for t in plan.get("targets", []):
         p = t["photo"]["position"]
         top.annotate(str(t["leaf_id"]), (p[0], p[1]), fontsize=7)
+        spots = np.array([q["point_m"] for q in t.get("locations") or [{"point_m": t["surface_m"]}]])
+        close.scatter(spots[:, 0], spots[:, 2], s=10, c="m", zorder=3)
+        close.annotate(str(t["leaf_id"]), (spots[0, 0], spots[0, 2]), fontsize=8, color="m")
+    if cloud is not None and len(p := np.asarray(cloud, dtype=float).reshape(-1, 3)):
+        lo, hi = p.min(axis=0) - 0.03, p.max(axis=0) + 0.06
+        close.set_xlim(lo[0], hi[0])
+        close.set_ylim(lo[2], hi[2])
+    close.set_title("plant close up (x, z): photo -> sensor legs (green), measured spots (magenta)")
+    close.set_xlabel("x (m)")
+    close.set_ylabel("z (m)")
+    close.set_aspect("equal")
     top.set_title("top view (x, y)")
     side.set_title("side view (x, z)")
     for ax, ylab in ((top, "y (m)"), (side, "z (m)")):

@@ -103,18 +103,31 @@ def test_moved_leaves_are_measured_on_the_leaf_or_skipped_with_a_flag(segmented_
     assert steps.count("skipped") == len(result["flagged"])
 
 
-def test_a_correction_beyond_the_limit_skips_the_leaf_and_never_approaches(segmented_scan, tmp_path):
+def test_a_leaf_moved_beyond_the_limit_is_planned_again_or_skipped_never_approached_blindly(segmented_scan,
+                                                                                           tmp_path):
     scan = _copy(segmented_scan, tmp_path)
     planned = [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
     cfg = Config.model_validate({"rig": {"intrinsics": INTR}, "probe": {
         "settle_s": 0, "locations": 1, "max_correction_m": 0.001,
         "sim_leaf_shift_m": 0.01, "sim_leaf_angle_deg": 0.0, "sim_movement_seed": 5}})
     result = run_probe(scan.path, cfg)
-    assert result["flagged"], "a leaf moved by more than 1 mm is skipped"
+    events = Journal.open(scan, "check").events
+    replanned = {e["leaf_id"] for e in events if e["step"] == "replanned"}
+    assert replanned, "a leaf seen beyond the 1 mm limit is planned again"
+    assert replanned <= set(result["measured"])
     assert set(result["flagged"].values()) <= {"leaf_moved", "no_leaf_at_target"}
     assert not set(int(k) for k in result["flagged"]) & set(result["measured"])
-    assert set(_traces(scan)) == set(result["measured"])
-    events = Journal.open(scan, "check").events
+    traces = _traces(scan)
+    assert set(traces) == set(result["measured"])
+    on_leaf = 0
+    for lid in replanned:
+        for meta, md in traces[lid]:
+            # measured at the re-planned pose, the move recorded; on the moved leaf, 1-6 mm from its
+            # true (moved) surface, but for a location the move put over the leaf's stalk (seed 5:
+            # one of four leaves; the photos cannot tell a green stalk from the blade)
+            assert meta["replanned"] and abs(meta["correction_mm"]) > 1.0
+            on_leaf += md["sim_leaf_id"] >= 0 and 1.0 <= md["sim_gap_mm"] <= 6.0
+    assert on_leaf >= 3 and on_leaf >= 0.75 * len(replanned), (on_leaf, replanned)
     for e in events:
         if e["step"] == "skipped":
             assert e["flag"] in ("leaf_moved", "no_leaf_at_target") and "corrections_mm" in e
