@@ -20,7 +20,9 @@ kind cannot hold that many):
    ``off_leaf``);
 5. **collisions against the true mesh** (moved, with movement): every planned leg with the head
    model (bodies and mount rod; on the sensor legs and at the measurement poses the target true
-   leaf is exempt), against exact surface samples, and the paper's plan with its published head
+   leaf is exempt: the one its traces hit, else the nearest to its surface point; the sensor
+   legs of a leaf skipped at the photo pose are never driven and not counted), against exact
+   surface samples, and the paper's plan with its published head
    sphere (the first collision per leg is counted).
 """
 
@@ -55,8 +57,14 @@ def _truth_samples(plant, n: int = 60000):
     return np.concatenate([pts, v]), np.concatenate([ids, vid])
 
 
-def _plan_collisions(plan: dict, truth_pts, truth_ids, true_of: dict, settings, top_z: float) -> dict:
-    """Legs of our plan whose head model touches the true plant (clearance < 0)."""
+def _plan_collisions(plan: dict, truth_pts, truth_ids, true_of: dict, settings, top_z: float,
+                     skipped: set[int] = frozenset()) -> dict:
+    """Legs of our plan whose head model touches the true plant (clearance < 0).
+
+    On the sensor legs the target's true leaf is exempt: the one its traces hit, else the true
+    leaf nearest its surface point. The sensor legs of a leaf the probe skipped at the photo
+    pose (``skipped``) are never driven and not counted.
+    """
     from leafprobe.planning import Occupancy
     from leafprobe.planning._core import final_clearance
     from leafprobe.planning._occupancy import densify
@@ -73,8 +81,14 @@ def _plan_collisions(plan: dict, truth_pts, truth_ids, true_of: dict, settings, 
         else:
             t = targets[lid]
             final = seg["to_pose"] == "sensor" or (seg["kind"] == "retreat" and seg["to_pose"] == "photo")
+            if final and lid in skipped:
+                continue
             if final:
-                tl = true_of.get(lid, -99)
+                tl = true_of.get(lid)
+                if tl is None or tl < 0:
+                    leafy = truth_ids >= 0
+                    k = int(np.argmin(np.linalg.norm(truth_pts[leafy] - np.asarray(t["surface_m"]), axis=1)))
+                    tl = int(truth_ids[leafy][k])
                 if tl not in others_cache:
                     others_cache[tl] = Occupancy(truth_pts[truth_ids != tl])
                 extra = [np.asarray(q["position"]) for q in t.get("locations", [])]
@@ -266,7 +280,8 @@ def run(args: list[str]) -> dict:
                         plant0, seed=seed, max_shift_m=shift / 1000.0, max_angle_deg=angle)
                     true_of = {lid: Counter(t["leaf"] for t in tr).most_common(1)[0][0] for lid, tr in traces.items()}
                     pts, pid = _truth_samples(plant)
-                    col = _plan_collisions(result, pts, pid, true_of, s, float(cfg.rig.workspace.z_m[1]) + 0.05)
+                    col = _plan_collisions(result, pts, pid, true_of, s, float(cfg.rig.workspace.z_m[1]) + 0.05,
+                                           skipped={int(k) for k in probe["flagged"]})
                     from leafprobe.planning import Occupancy
 
                     paper_col = count_collisions(paper, Occupancy(pts), head_radius_m=s.head_radius_m,
