@@ -70,7 +70,7 @@ def plot_plan(plan: dict, *, centroids: ArrayLike, normals: ArrayLike, keepout_c
         lo, hi = p.min(axis=0) - 0.03, p.max(axis=0) + 0.06
         close.set_xlim(lo[0], hi[0])
         close.set_ylim(lo[2], hi[2])
-    close.set_title("plant close up (x, z): photo -> sensor legs (green), measured spots (magenta)")
+    close.set_title("close up (x, z): legs to the sensor (green), spots (magenta)")
     close.set_xlabel("x (m)")
     close.set_ylabel("z (m)")
     close.set_aspect("equal")

@@ -314,3 +314,40 @@ def test_a_leaf_close_above_makes_the_last_piece_come_in_sideways():
             s.final_margin_m - 0.0015
     pts_loc = np.array([q["point_m"] for q in t["locations"]])
     assert np.all(np.linalg.norm(pts_loc[:, :2] - c[:2], axis=1) <= 0.03 - 0.003 + 1e-9)
+
+
+def test_a_moved_leaf_is_planned_again_at_its_new_surface_or_refused():
+    from leafprobe.planning import Occupancy
+    from leafprobe.planning._core import LeafGeometry, replan_moved_leaf
+    from leafprobe.geometry import boresight
+
+    c = np.array([0.375, 0.27, -0.25])
+    rng = np.random.default_rng(0)
+    rr, aa = 0.03 * np.sqrt(rng.random(600)), 2 * np.pi * rng.random(600)
+    leaf = c + np.stack([rr * np.cos(aa), rr * np.sin(aa), np.zeros_like(rr)], 1)
+    th = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    outline = c + 0.03 * np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], 1)
+    locs = c + np.array([[0, 0, 0], [0.003, 0, 0], [-0.003, 0, 0], [0, 0.003, 0], [0, -0.003, 0]])
+    geom = LeafGeometry(locs, np.tile([0, 0, 1.0], (5, 1)), outline, points=leaf)
+    s = PlannerSettings(keepout=KeepOut((0.375, 0.35)))
+    kw = dict(settings=s, workspace=Workspace(), kinematics=HeadKinematics())
+    occ = Occupancy(leaf, cell_m=0.0)
+    (t,) = plan_leaves([0], [c], [[0, 0, 1.0]], occupancy=occ, geometry=[geom], **kw)["targets"]
+    axis = boresight(t["sensor"]["pan"], t["sensor"]["tilt"])
+    # the stereo pair found the leaf 10 mm higher under four locations, nothing under the third
+    shifts = np.array([0.010, 0.010, np.nan, 0.010, 0.010])
+    new, leg = replan_moved_leaf(t, shifts, occupancy=occ, geometry=geom, **kw)
+    pts = np.array([q["point_m"] for q in new["locations"]])
+    assert len(pts) == 4
+    assert np.allclose(pts, np.array([t["locations"][k]["point_m"] for k in (0, 1, 3, 4)]) + 0.010 * axis, atol=1e-6)
+    for q, x in zip(new["locations"], pts):  # each pose 3.5 mm + the optic offset out along its axis
+        d = np.asarray(q["position"]) - x
+        assert np.linalg.norm(d) == pytest.approx(s.sensor_gap_m + HeadKinematics().optic_offset_m, abs=1e-5)
+    assert np.allclose(leg[0], t["photo"]["position"]) and np.allclose(leg[-1], new["sensor"]["position"])
+    assert 10 <= len(leg) <= 12 and t["sensor"] != new["sensor"]
+    # a plate where the moved leaf's sensor pose would be: refused (skip), never approached
+    xs, ys = np.meshgrid(np.linspace(-0.05, 0.05, 41), np.linspace(-0.05, 0.05, 41))
+    plate = np.stack([c[0] + xs.ravel(), c[1] + ys.ravel(), np.full(xs.size, c[2] + 0.06)], 1)
+    blocked = Occupancy(np.concatenate([leaf, plate]), cell_m=0.0)
+    assert replan_moved_leaf(t, shifts, occupancy=blocked, geometry=geom, **kw) is None
+    assert replan_moved_leaf(t, np.full(5, np.nan), occupancy=occ, geometry=geom, **kw) is None
