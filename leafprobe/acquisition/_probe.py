@@ -320,6 +320,11 @@ def probe(
     )
 
 
+#: Smallest stereo correlation (NCC) at the first location for a move beyond the limit to be believed.
+REPLAN_MIN_SCORE = 0.7
+#: Largest spread (metres) of the surface found under a leaf's locations for its move to be believed.
+REPLAN_SPREAD_M = 0.004
+
 #: ``replan(target, shifts_m) -> (new target, last leg) | None``: :func:`leafprobe.planning.scan_replanner`.
 Replanner = Callable[[dict, NDArray[np.float64]], "tuple[dict, NDArray[np.float64]] | None"]
 
@@ -460,18 +465,24 @@ class _LeafRun:
             return None
         if not check.on_leaf[0] or not np.isfinite(check.correction_m[0]):
             return "no_leaf_at_target"
-        return self._replan(check.correction_m, check.on_leaf, self.max_correction_m + 0.004)
+        return self._replan(check.correction_m, check.on_leaf, check.score, self.max_correction_m + 0.004)
 
-    def _replan(self, found_m: NDArray[np.float64], on_leaf: NDArray[np.bool_], window_m: float) -> str | None:
+    def _replan(self, found_m: NDArray[np.float64], on_leaf: NDArray[np.bool_], score: NDArray[np.float64],
+                window_m: float) -> str | None:
         """The leaf moved beyond the limit but is seen: plan its sensor approach again at the
         surface the stereo pair found (``found_m`` along the axis per location, NaN: none);
         None when that worked (the target is updated in place), else ``"leaf_moved"``.
 
-        Only locations on the leaf and found inside the search window (a best match at its end
-        is no measurement) count; the first location must be one of them.
+        A large move is believed only when the stereo pair is sure of it: the locations on the
+        leaf found inside the search window (a best match at its end is no measurement) count,
+        the first must be one of them with a correlation of at least
+        :data:`REPLAN_MIN_SCORE`, and at least three (all, with fewer planned) must agree
+        within :data:`REPLAN_SPREAD_M` (the locations lie a few millimetres apart on one leaf).
         """
         found_m = np.where(on_leaf & (np.abs(found_m) < window_m - 1e-4), found_m, np.nan)
-        if not np.isfinite(found_m[0]):
+        ok = np.isfinite(found_m)
+        if not ok[0] or not score[0] >= REPLAN_MIN_SCORE or ok.sum() < min(3, len(found_m)) \
+                or float(np.nanmax(found_m) - np.nanmin(found_m)) > REPLAN_SPREAD_M:
             return "leaf_moved"
         res = self.replan(self.target, found_m) if self.replan is not None and self.target.get("locations") else None
         if res is None:
