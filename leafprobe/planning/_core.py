@@ -319,21 +319,29 @@ def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others:
     fit = np.flatnonzero(at_gap >= s.final_margin_m)
     if not len(fit):
         return None, float(np.max(at_gap))
-    # the last piece A -> H for the axes that fit, along the axis first, then sideways
-    cand, lead_groups = [], []
-    for k in fit:
-        d_s, span, stilt, G, S, H = poses[k]
-        for lead in _lead_directions(d_s, s.tolerance_per_ring):
-            A = H + s.sensor_lead_m * lead
-            lead_groups.append((densify(np.stack([A, H]), s.check_step_m), span, stilt))
-            cand.append(((d_s, span, stilt, G, S, A, H), k))
-    lead_gap = gaps_of(lead_groups)
-    lead_gap[~np.array([bool(np.all(cnc_ok(g[0]))) for g in lead_groups])] = -np.inf
-    gaps = np.minimum(lead_gap, at_gap[[k for _, k in cand]])
-    ok = np.flatnonzero(gaps >= s.final_margin_m)
-    if not len(ok):
-        return None, float(np.max(gaps))
-    return cand[int(ok[0])][0], float(gaps[ok[0]])
+    # the last piece A -> H for the axes that fit, the axis nearest the normal first, along the
+    # axis before sideways; the sideways batch only when the first axis does not fit axially
+    cand, gaps = [], []
+    for side in (False, True):
+        group_cand, lead_groups = [], []
+        for k in fit:
+            d_s, span, stilt, G, S, H = poses[k]
+            leads = _lead_directions(d_s, s.tolerance_per_ring)
+            for j, lead in enumerate(leads[1:] if side else leads[:1], start=int(side)):
+                A = H + s.sensor_lead_m * lead
+                lead_groups.append((densify(np.stack([A, H]), s.check_step_m), span, stilt))
+                group_cand.append(((d_s, span, stilt, G, S, A, H), (int(k), j)))
+        lead_gap = gaps_of(lead_groups)
+        lead_gap[~np.array([bool(np.all(cnc_ok(g[0]))) for g in lead_groups])] = -np.inf
+        cand += group_cand
+        gaps += list(np.minimum(lead_gap, at_gap[[k for _, (k, _) in group_cand]]))
+        if not side and gaps[0] >= s.final_margin_m:
+            return cand[0][0], float(gaps[0])
+    order = sorted(range(len(cand)), key=lambda i: cand[i][1])
+    for i in order:
+        if gaps[i] >= s.final_margin_m:
+            return cand[i][0], float(gaps[i])
+    return None, float(np.max(gaps))
 
 
 def _local_normal(pts: NDArray, at: NDArray, n: NDArray, radius_m: float) -> NDArray:
@@ -355,7 +363,7 @@ def _local_normal(pts: NDArray, at: NDArray, n: NDArray, radius_m: float) -> NDA
 
 def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, others: Occupancy | None,
                    pan_hint: float, optic: float, top_z: float, *, margin_m: float = 0.003,
-                   spread_m: float = 0.0025, keep: int = 6, max_points: int = 80):
+                   spread_m: float = 0.0025, keep: int = 4, max_points: int = 40):
     """Other targets on the leaf, best first: ``(point, locations, local normal)``, and the best
     clearance (metres) of any of them.
 
