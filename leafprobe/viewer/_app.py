@@ -63,8 +63,8 @@ def _cloud_figure(view: ScanView, key: str):
 
     fig = go.Figure()
     if view.points is not None:
-        p = np.round(view.points, 4)  # 0.1 mm is below the voxel size: a lighter page
-        inst = view.instance if view.instance is not None else np.full(len(p), -1)
+        p = view.points.astype(np.float32)  # sent as typed arrays: 4 bytes a coordinate (0.1 µm at 1 m)
+        inst = (view.instance if view.instance is not None else np.full(len(p), -1)).astype(np.int32)
         values = np.array([view.leaves[i].values.get(key, np.nan) if i in view.leaves else np.nan for i in inst])
         has = np.isfinite(values)
         fig.add_trace(go.Scatter3d(
@@ -75,7 +75,7 @@ def _cloud_figure(view: ScanView, key: str):
             fig.add_trace(go.Scatter3d(
                 x=p[has, 0], y=p[has, 1], z=p[has, 2], mode="markers", name=_LABELS.get(key, key),
                 customdata=inst[has], hovertemplate="leaf %{customdata}<extra></extra>",
-                marker={"size": 2, "color": np.round(values[has], _DIGITS.get(key, 3)), "colorscale": "Viridis",
+                marker={"size": 2, "color": np.round(values[has], _DIGITS.get(key, 3)).astype(np.float32), "colorscale": "Viridis",
                         "showscale": True, "colorbar": {"title": _LABELS.get(key, key)}},
             ))
     if view.leaves:
@@ -227,9 +227,119 @@ def _plant_summary(plant: dict[str, Any]) -> list:
     return [html.B("plant"), html.Ul(items, id="plant-items")]
 
 
+def _db_page(db: Database) -> Any:
+    """The database page, filled: the sortable table of scans and the indicator of every leaf."""
+    from dash import dash_table, dcc, html
+
+    rows, points = load_db_summary(db)
+    for r in rows:
+        r["scan"] = f"[{r['scan']}](?scan={r['scan']})"
+    return html.Div(id="db-page", children=[
+        html.H3(f"all plants of {db.path.name}"),
+        dash_table.DataTable(id="db-table", data=rows, sort_action="native",
+                             markdown_options={"link_target": "_self"},
+                             columns=[{"name": label, "id": key, "presentation": "markdown"} if key == "scan"
+                                      else {"name": label, "id": key} for key, label in _DB_COLUMNS],
+                             style_cell={"fontFamily": "sans-serif", "fontSize": "13px", "textAlign": "left"},
+                             style_header={"fontWeight": "bold"}),
+        dcc.Graph(id="db-graph", figure=_db_figure(points), style={"height": "420px"}),
+    ])
+
+
+def _scan_note(view: ScanView) -> str:
+    """Why the page shows less than a measured plant: the stages missing, or why no leaf was measured."""
+    if view.missing:
+        return "not yet: " + "; ".join(view.missing)
+    if not view.measured and view.leaves:
+        return "no leaf of this scan has measurements: " + "; ".join(
+            sorted({leaf.why_not_measured for leaf in view.leaves.values() if leaf.why_not_measured}))
+    return ""
+
+
+def _leaf_panel(view: ScanView, leaf_id: int | None) -> tuple[Any, str | None, Any]:
+    """The selected leaf's values (rounded to what the sensor resolves), its photo and its traces."""
+    from dash import html
+
+    leaf = view.leaves.get(leaf_id) if leaf_id is not None else None
+    if leaf is None:
+        return "select a leaf", None, _trace_figure(view, None)
+    height = (leaf.centroid_m[2] - view.base_z_m) * 1000
+    rows = [html.Li(f"area: {leaf.area_m2 * 1e4:.1f} cm²"),
+            html.Li(f"height above the pot rim: {height:.0f} mm")]
+    for k, v in leaf.values.items():
+        spread = leaf.spreads.get(k)
+        d = _DIGITS.get(k, 3)
+        rows.append(html.Li(f"{_LABELS.get(k, k)}: {_fmt(v, d)}" + (f" ± {_fmt(spread, d)}" if spread is not None else "")))
+    if leaf.flags:
+        rows.append(html.Li("flags: " + ", ".join(leaf.flags)))
+    info = [html.H4(f"leaf {leaf.id}", id="leaf-title"), html.Ul(rows)]
+    if not leaf.traces:
+        info.append(html.P(f"no traces: {leaf.why_not_measured or 'not measured'}", id="leaf-why",
+                           style={"color": "#a05000"}))
+    return info, leaf.photo_data_uri, _trace_figure(view, leaf.id)
+
+
+def _first_leaf(view: ScanView, search: str | None) -> int | None:
+    """The leaf the page opens on: ``&leaf=N`` when the scan has it, else the first measured leaf."""
+    q = parse_qs((search or "").lstrip("?"))
+    try:
+        wanted = int(q["leaf"][0]) if "leaf" in q else None
+    except ValueError:
+        wanted = None
+    if wanted in view.leaves:
+        return wanted
+    first = view.measured or sorted(view.leaves)
+    return first[0] if first else None
+
+
+def _scan_page(view: ScanView, scan_ids: list[str], leaf_id: int | None) -> Any:
+    """The scan page, filled for ``view`` with ``leaf_id`` selected: one answer, no callback chain."""
+    from dash import dcc, html
+
+    key = COLOUR_KEYS[0]
+    info, photo, traces = _leaf_panel(view, leaf_id)
+    options = [{"label": str(i) if view.leaves[i].traces else f"{i} (–)", "value": i} for i in sorted(view.leaves)]
+    return html.Div(id="scan-page", children=[
+        html.Div(style={"display": "flex", "gap": "20px"}, children=[
+            html.Div(style={"width": "320px"}, children=[
+                html.Label("scan"),
+                dcc.Dropdown(id="scan-select", options=[{"label": s, "value": s} for s in scan_ids],
+                             value=view.scan_id, clearable=False),
+                html.Label("colour by"),
+                dcc.RadioItems(id="colour-select", value=key,
+                               options=[{"label": _LABELS[k], "value": k} for k in COLOUR_KEYS]),
+                html.Div(STRESS_RATIO_FORMULA, id="ratio-meaning", style={"fontSize": "12px", "color": "#555"}),
+                html.Div(_scan_note(view), id="missing-note", style={"color": "#a05000", "marginTop": "8px"}),
+                html.P("The stress ratio measures a leaf's recent light history (active electron sinks, qE), "
+                       "not photoinhibition: read Fv/Fm next to it for photodamage.",
+                       style={"fontSize": "small", "color": "#555"}),
+                html.Div(_plant_summary(view.plant), id="plant-summary", style={"marginTop": "8px"}),
+                html.Label("leaf"),
+                dcc.RadioItems(id="leaf-select", options=options, value=leaf_id,
+                               labelStyle={"display": "inline-block", "marginRight": "8px"}),
+            ]),
+            dcc.Graph(id="cloud-graph", figure=_cloud_figure(view, key), style={"flex": "1", "height": "560px"}),
+        ]),
+        html.Div(style={"display": "flex", "gap": "20px"}, children=[
+            html.Div(info, id="leaf-info", style={"width": "320px"}),
+            html.Img(id="leaf-photo", src=photo, n_clicks=0, title="click for full size", style=_PHOTO_SMALL),
+            dcc.Graph(id="trace-graph", figure=traces, style={"flex": "1", "height": "320px"}),
+        ]),
+        dcc.Graph(id="height-graph", figure=_height_figure(view, key), style={"height": "320px", "maxWidth": "700px"}),
+    ])
+
+
+_PHOTO_SMALL = {"maxHeight": "300px", "maxWidth": "400px", "cursor": "zoom-in"}
+_PHOTO_FULL = {"maxWidth": "none", "maxHeight": "none", "cursor": "zoom-out", "position": "relative", "zIndex": 10}
+
+
 def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0.1",
                extra_hosts: Iterable[str] = ()):
     """Build the viewer for the scans of ``db``.
+
+    A page is built whole on the server by one callback of the page's address (``?scan=ID&leaf=N``),
+    figures included, so a scan page is drawn after one round trip; picking a leaf, a colour or
+    another scan then updates only what changes.
 
     Parameters
     ----------
@@ -249,9 +359,9 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
         Serve it with ``app.run(host=..., port=...)`` or through ``app.server`` (a Flask app).
     """
     import dash
-    from dash import Input, Output, State, dash_table, dcc, html
+    from dash import Input, Output, State, dcc, html
 
-    app = dash.Dash(__name__, title="leafprobe")
+    app = dash.Dash(__name__, title="leafprobe", suppress_callback_exceptions=True)
     cache: dict[str, ScanView] = {}
     hosts = allowed_hosts(host, extra_hosts)
 
@@ -286,135 +396,53 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
         sid = q.get("scan", [None])[0]
         return sid if sid in scans() else None
 
-    db_page = html.Div(id="db-page", children=[
-        html.H3(f"all plants of {db.path.name}"),
-        dash_table.DataTable(id="db-table", sort_action="native", markdown_options={"link_target": "_self"},
-                             columns=[{"name": label, "id": key, "presentation": "markdown"} if key == "scan"
-                                      else {"name": label, "id": key} for key, label in _DB_COLUMNS],
-                             style_cell={"fontFamily": "sans-serif", "fontSize": "13px", "textAlign": "left"},
-                             style_header={"fontWeight": "bold"}),
-        dcc.Graph(id="db-graph", style={"height": "420px"}),
-    ])
-    scan_page = html.Div(id="scan-page", children=[
-        html.Div(style={"display": "flex", "gap": "20px"}, children=[
-            html.Div(style={"width": "320px"}, children=[
-                html.Label("scan"),
-                dcc.Dropdown(id="scan-select", options=[], value=None, clearable=False),
-                html.Label("colour by"),
-                dcc.RadioItems(id="colour-select", value=COLOUR_KEYS[0],
-                               options=[{"label": _LABELS[k], "value": k} for k in COLOUR_KEYS]),
-                html.Div(STRESS_RATIO_FORMULA, id="ratio-meaning", style={"fontSize": "12px", "color": "#555"}),
-                html.Div(id="missing-note", style={"color": "#a05000", "marginTop": "8px"}),
-                html.P("The stress ratio measures a leaf's recent light history (active electron sinks, qE), "
-                       "not photoinhibition: read Fv/Fm next to it for photodamage.",
-                       style={"fontSize": "small", "color": "#555"}),
-                html.Div(id="plant-summary", style={"marginTop": "8px"}),
-                html.Label("leaf"),
-                dcc.RadioItems(id="leaf-select", options=[], value=None,
-                               labelStyle={"display": "inline-block", "marginRight": "8px"}),
-            ]),
-            dcc.Graph(id="cloud-graph", style={"flex": "1", "height": "560px"}),
-        ]),
-        html.Div(style={"display": "flex", "gap": "20px"}, children=[
-            html.Div(id="leaf-info", style={"width": "320px"}),
-            html.Img(id="leaf-photo", n_clicks=0, title="click for full size",
-                     style={"maxHeight": "300px", "maxWidth": "400px", "cursor": "zoom-in"}),
-            dcc.Graph(id="trace-graph", style={"flex": "1", "height": "320px"}),
-        ]),
-        dcc.Graph(id="height-graph", style={"height": "320px", "maxWidth": "700px"}),
-    ])
     app.layout = html.Div(style={"fontFamily": "sans-serif", "margin": "10px"}, children=[
-        dcc.Location(id="url"),
+        dcc.Location(id="url", refresh=False),
         html.H2("leafprobe: where on the plant is the stress?"),
         html.A("← all plants", href="/", id="home-link"),
-        db_page, scan_page,
+        html.Div(id="page"),
     ])
     initial = scan_id
 
-    @app.callback(Output("db-page", "style"), Output("scan-page", "style"), Output("scan-select", "options"),
-                  Output("scan-select", "value"), Output("db-table", "data"), Output("db-graph", "figure"),
-                  Input("url", "search"))
+    @app.callback(Output("page", "children"), Input("url", "search"))
     def _route(search: str | None):
         names = scans()
-        options = [{"label": s, "value": s} for s in names]
         sid = wanted_scan(search) or (initial if initial in names and not search else None)
-        if sid:
-            return {"display": "none"}, {}, options, sid, [], _db_figure([])
-        rows, points = load_db_summary(db)
-        for r in rows:
-            r["scan"] = f"[{r['scan']}](?scan={r['scan']})"
-        return {}, {"display": "none"}, options, None, rows, _db_figure(points)
-
-    @app.callback(
-        Output("cloud-graph", "figure"), Output("leaf-select", "options"),
-        Output("missing-note", "children"), Output("plant-summary", "children"), Output("height-graph", "figure"),
-        Input("scan-select", "value"), Input("colour-select", "value"),
-    )
-    def _show_scan(sid: str | None, key: str):
         if not sid:
-            raise dash.exceptions.PreventUpdate
+            return _db_page(db)
         view = view_of(sid)
-        options = [{"label": str(i) if view.leaves[i].traces else f"{i} (–)", "value": i} for i in sorted(view.leaves)]
-        note = ("not yet: " + "; ".join(view.missing)) if view.missing else ""
-        if not view.measured and view.leaves and not view.missing:
-            note = "no leaf of this scan has measurements: " + "; ".join(
-                sorted({leaf.why_not_measured for leaf in view.leaves.values() if leaf.why_not_measured}))
-        return _cloud_figure(view, key), options, note, _plant_summary(view.plant), _height_figure(view, key)
+        return _scan_page(view, names, _first_leaf(view, search))
 
-    @app.callback(
-        Output("leaf-select", "value"),
-        Input("cloud-graph", "clickData"), Input("url", "search"), Input("scan-select", "value"),
-        State("leaf-select", "value"),
-    )
-    def _select_leaf(click: dict | None, search: str | None, sid: str | None, current: Any) -> Any:
-        if not sid:
+    @app.callback(Output("url", "search"), Input("scan-select", "value"), State("url", "search"),
+                  prevent_initial_call=True)
+    def _pick_scan(sid: str | None, search: str | None):
+        if not sid or sid == wanted_scan(search):
             raise dash.exceptions.PreventUpdate
+        return f"?scan={sid}"
+
+    @app.callback(Output("cloud-graph", "figure"), Output("height-graph", "figure"),
+                  Input("colour-select", "value"), State("scan-select", "value"), prevent_initial_call=True)
+    def _colour(key: str, sid: str | None):
         view = view_of(sid)
-        trigger = dash.callback_context.triggered[0]["prop_id"] if dash.callback_context.triggered else ""
-        if trigger.startswith("cloud-graph") and click:
-            cd = click["points"][0].get("customdata")
-            if cd is not None and int(cd) in view.leaves:
-                return int(cd)
-        q = parse_qs((search or "").lstrip("?"))
-        if "leaf" in q:
-            try:
-                if int(q["leaf"][0]) in view.leaves:
-                    return int(q["leaf"][0])
-            except ValueError:
-                pass
-        if current in view.leaves:
-            return current
-        first = view.measured or sorted(view.leaves)
-        return first[0] if first else None
+        return _cloud_figure(view, key), _height_figure(view, key)
+
+    @app.callback(Output("leaf-select", "value"), Input("cloud-graph", "clickData"), State("scan-select", "value"),
+                  prevent_initial_call=True)
+    def _click_leaf(click: dict | None, sid: str | None) -> Any:
+        cd = (click or {}).get("points", [{}])[0].get("customdata")
+        if cd is None or int(cd) not in view_of(sid).leaves:
+            raise dash.exceptions.PreventUpdate
+        return int(cd)
 
     @app.callback(
         Output("leaf-info", "children"), Output("leaf-photo", "src"), Output("trace-graph", "figure"),
-        Input("leaf-select", "value"), State("scan-select", "value"),
+        Input("leaf-select", "value"), State("scan-select", "value"), prevent_initial_call=True,
     )
     def _show_leaf(leaf_id: int | None, sid: str | None):
-        view = view_of(sid)
-        leaf = view.leaves.get(leaf_id) if leaf_id is not None else None
-        if leaf is None:
-            return "select a leaf", None, _trace_figure(view, None)
-        height = (leaf.centroid_m[2] - view.base_z_m) * 1000
-        rows = [html.Li(f"area: {leaf.area_m2 * 1e4:.1f} cm²"),
-                html.Li(f"height above the pot rim: {height:.0f} mm")]
-        for k, v in leaf.values.items():
-            spread = leaf.spreads.get(k)
-            d = _DIGITS.get(k, 3)
-            rows.append(html.Li(f"{_LABELS.get(k, k)}: {_fmt(v, d)}" + (f" ± {_fmt(spread, d)}" if spread is not None else "")))
-        if leaf.flags:
-            rows.append(html.Li("flags: " + ", ".join(leaf.flags)))
-        info = [html.H4(f"leaf {leaf.id}", id="leaf-title"), html.Ul(rows)]
-        if not leaf.traces:
-            info.append(html.P(f"no traces: {leaf.why_not_measured or 'not measured'}", id="leaf-why",
-                               style={"color": "#a05000"}))
-        return info, leaf.photo_data_uri, _trace_figure(view, leaf.id)
+        return _leaf_panel(view_of(sid), leaf_id)
 
-    @app.callback(Output("leaf-photo", "style"), Input("leaf-photo", "n_clicks"))
+    @app.callback(Output("leaf-photo", "style"), Input("leaf-photo", "n_clicks"), prevent_initial_call=True)
     def _photo_size(clicks: int | None):
-        if clicks and clicks % 2:
-            return {"maxWidth": "none", "maxHeight": "none", "cursor": "zoom-out", "position": "relative", "zIndex": 10}
-        return {"maxHeight": "300px", "maxWidth": "400px", "cursor": "zoom-in"}
+        return _PHOTO_FULL if clicks and clicks % 2 else _PHOTO_SMALL
 
     return app
