@@ -102,22 +102,29 @@ def _fileset_digest(scan: Any, fileset_id: str) -> str | None:
     return h.hexdigest()
 
 
-def _provenance(scan: Any, stage: Stage, config: Config) -> dict[str, Any]:
+def _provenance(scan: Any, stage: Stage, config: Config,
+                inputs: dict[str, str | None] | None = None) -> dict[str, Any]:
+    """The stage's provenance record; ``inputs`` are input digests already computed (a stage does
+    not change its inputs, so :func:`run_stage` hashes them once, not before and after)."""
     return {"params": _params_digest(stage, config),
-            "inputs": {fs: _fileset_digest(scan, fs) for fs in stage.inputs},
+            "inputs": inputs if inputs is not None else {fs: _fileset_digest(scan, fs) for fs in stage.inputs},
             "outputs": {fs: _fileset_digest(scan, fs) for fs in stage.outputs}}
 
 
-def stage_status(scan: Any, stage: str, config: Config) -> str:
+def stage_status(scan: Any, stage: str, config: Config,
+                 inputs: dict[str, str | None] | None = None) -> str:
     """Whether ``stage`` of ``scan`` is ``"up to date"``, ``"stale"`` (outputs made from other
-    parameters or inputs, or rewritten since) or ``"missing"`` (no output)."""
+    parameters or inputs, or rewritten since) or ``"missing"`` (no output).
+
+    ``inputs``: the digests of the stage's input filesets when the caller has them already.
+    """
     st = _BY_NAME[stage]
     if not all(scan.has_fileset(fs) for fs in st.outputs):
         return "missing"
     if stage == "scan":  # the pictures are the data: never stale once taken
         return "up to date"
     recorded = (scan.get_metadata(PROVENANCE_KEY) or {}).get(stage)
-    return "up to date" if recorded == _provenance(scan, st, config) else "stale"
+    return "up to date" if recorded == _provenance(scan, st, config, inputs) else "stale"
 
 
 def _check_range(from_: str | None, to: str | None) -> list[Stage]:
@@ -166,7 +173,8 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
     st = _BY_NAME[stage]
     t0 = time.perf_counter()
     scan = open_scan(scan_path) if Path(scan_path).is_dir() else None
-    status = stage_status(scan, stage, config) if scan is not None else "missing"
+    inputs = {fs: _fileset_digest(scan, fs) for fs in st.inputs} if scan is not None else None
+    status = stage_status(scan, stage, config, inputs) if scan is not None else "missing"
     if status == "up to date" and not force or (stage == "scan" and status != "missing"):
         logger.info("%s: %s, skipped", stage, status)
         return {"stage": stage, "status": "skipped", "reason": status, "seconds": 0.0}
@@ -194,7 +202,7 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
         else:
             summary = analyze(scan, config.analyze, progress=progress)
     records = dict(scan.get_metadata(PROVENANCE_KEY) or {})
-    records[stage] = _provenance(scan, st, config)
+    records[stage] = _provenance(scan, st, config, None if st.robot else inputs)  # the probe may re-plan
     scan.set_metadata(PROVENANCE_KEY, records)
     seconds = round(time.perf_counter() - t0, 2)
     logger.info("%s done in %.1f s", stage, seconds)
