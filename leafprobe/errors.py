@@ -17,6 +17,7 @@ __all__ = [
     "FilesetMissingError",
     "ScanLockedError",
     "InputDataError",
+    "ArtifactError",
     "DeviceError",
     "DeviceNotConnectedError",
     "DeviceTimeoutError",
@@ -40,6 +41,11 @@ class ConfigError(LeafprobeError, ValueError):
 
 class InputDataError(LeafprobeError, ValueError):
     """Input data (images, poses, point clouds, traces) cannot be used as given."""
+
+
+class ArtifactError(InputDataError):
+    """A pipeline file (``leaves.json``, ``plan.json``, ...) does not follow its schema, or carries a
+    schema version this leafprobe cannot read (``leafprobe.artifacts``)."""
 
 
 class StoreError(LeafprobeError):
