@@ -153,7 +153,7 @@ def _run_recon(opts) -> dict:
             t0, c0 = time.perf_counter(), time.process_time()
             result = plan(scan, cfg.plan, cfg.rig)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            ids, C, N, _ = read_leaves(scan)
+            ids, C, N = read_leaves(scan)
             _, _, truth = _twin(kind, seed, opts.leaves)
             s = cfg.plan
             head = dict(head_radius_m=s.head_radius_m, exempt_radius_m=s.target_exempt_radius_m)

@@ -182,13 +182,13 @@ def _plant(kind: str, seed: int, leaves: int, root: Path, views: int):
 def run(args: list[str]) -> dict:
     from leafprobe.acquisition import run_probe
     from leafprobe.config import Config
-    from leafprobe.io import read_json
+    from leafprobe.artifacts import read_leaves as read_leaves_json
     from leafprobe.planning import PlannerSettings, count_collisions, plan, plan_leaves, plan_paper
     from leafprobe.planning._paths import polyline_length
     from leafprobe.planning._plan import read_leaf_geometry, read_leaves, read_occupancy
     from leafprobe.sim.plants import PLANT_KINDS, generate_plant
     from leafprobe.sim._movement import move_leaves
-    from leafprobe.store import LEAVES, open_scan
+    from leafprobe.store import open_scan
 
     ap = argparse.ArgumentParser(prog="bench_reach")
     ap.add_argument("--kinds", nargs="+", default=list(PLANT_KINDS))
@@ -228,7 +228,7 @@ def run(args: list[str]) -> dict:
                 t0 = time.perf_counter()
                 result = plan(scan, cfg.plan, cfg.rig)
                 stage_s = time.perf_counter() - t0
-                ids, C, N, _ = read_leaves(scan)
+                ids, C, N = read_leaves(scan)
                 geo = read_leaf_geometry(scan)
                 occ, _, _ = read_occupancy(scan, cell_m=cfg.plan.occupancy_cell_m)
                 kin = cfg.rig.kinematics.to_kinematics()
@@ -242,7 +242,7 @@ def run(args: list[str]) -> dict:
                 base = plan_leaves(ids, C, N, order="baseline", **kw)
                 paper = plan_paper(ids, C, N, center_xy=cfg.scan.center_m)
                 paper_len = float(sum(polyline_length(sg["waypoints"]) for sg in paper))
-                leaves = read_json(scan.get_fileset(LEAVES).get_file("leaves"))
+                leaves = read_leaves_json(scan).model_dump()["leaves"]
                 plant0 = generate_plant(kind, seed=seed, leaves=n_leaves, center_m=cfg.scan.center_m,
                                         base_z_m=cfg.scan.plant_base_z_m)
                 row = {"kind": kind, "seed": seed, "leaves": n_leaves, "found": len(ids),

@@ -34,11 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from leafprobe.config import ReconstructParams, SegmentParams
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_leaves
 from leafprobe.perception._evaluate import match_leaves, target_mask_support
 from leafprobe.perception._reconstruct import CAMERAS_NAME, reconstruct
 from leafprobe.perception._segment import segment
-from leafprobe.store import CAMERAS, LEAVES, Database, open_scan
+from leafprobe.store import CAMERAS, Database, open_scan
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
@@ -103,7 +103,7 @@ def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, m
     rec = reconstruct(scan, ReconstructParams(image_scale=image_scale), poses="cameras")
     t_rec = time.perf_counter() - t
     summary = segment(scan, params)
-    found = read_json(scan.get_fileset(LEAVES).get_file("leaves"))
+    found = read_leaves(scan).model_dump()["leaves"]
     # the labels hold every leaf of >= min_area; a smaller found leaf may be a real unlabelled one
     big = [leaf for leaf in found if leaf["area_m2"] >= min_area_m2]
     m = match_leaves(big, labels["leaves"], max_distance_m=match_m, min_area_m2=min_area_m2)

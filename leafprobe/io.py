@@ -29,7 +29,7 @@ from leafprobe._json import json_default
 import logging
 
 from leafprobe.errors import InputDataError, StoreError
-from leafprobe.store import MEASUREMENTS, File, Scan
+from leafprobe.store import File, Scan
 
 logger = logging.getLogger(__name__)
 
@@ -37,8 +37,6 @@ __all__ = [
     "JOURNAL_EXT",
     "JOURNAL_FILE_ID",
     "parse_journal",
-    "read_journal_events",
-    "unfinished_leaves",
     "read_json",
     "encode_json",
     "read_image",
@@ -219,30 +217,3 @@ def parse_journal(scan: Scan, data: bytes) -> tuple[list[dict[str, Any]], int]:
             ) from None
         events.append(event)
     return events, len(body) + len(sep)
-
-
-def read_journal_events(scan: Scan) -> list[dict[str, Any]]:
-    """Every complete event of the scan's probe journal (none if there is no journal).
-
-    The journal is written by :class:`leafprobe.acquisition.Journal` (append-only JSON lines).
-    """
-    if not scan.has_fileset(MEASUREMENTS):
-        return []
-    fs = scan.get_fileset(MEASUREMENTS)
-    if not fs.has_file(JOURNAL_FILE_ID):
-        return []
-    return parse_journal(scan, fs.get_file(JOURNAL_FILE_ID).read_raw())[0]
-
-
-def unfinished_leaves(events: list[dict[str, Any]]) -> list[int]:
-    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there)."""
-    state: dict[int, bool] = {}
-    for e in events:
-        leaf = e.get("leaf_id")
-        if leaf is None or not isinstance(leaf, int):
-            continue
-        if e.get("step") == "start":
-            state[leaf] = False
-        elif e.get("step") == "done":
-            state[leaf] = True
-    return sorted(leaf for leaf, done in state.items() if not done)

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 from leafprobe.config import Config
 from leafprobe.errors import InputDataError
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_analysis, read_trace_metadata, read_true_leaves
 from leafprobe.store import (ANALYSIS, CAMERAS, GROUND_TRUTH, IMAGES, LEAVES, MASKS, MEASUREMENTS, PLAN,
                              POINTCLOUD, open_scan)
 
@@ -290,28 +290,29 @@ def run_pipeline(scan_path: str | Path, config: Config, *, plant: str = "pilea",
 
 def _leaf_table(scan: Any) -> list[dict[str, Any]]:
     """Per measured leaf: the analysis' means and, for a simulated scan, the true state."""
-    analysis = read_json(scan.get_fileset(ANALYSIS).get_file("analysis"))
+    from leafprobe.fluorescence import Trace
+
+    analysis = read_analysis(scan)
     probe_hits: dict[int, int] = {}
     truth: dict[int, str] = {}
     if scan.has_fileset(GROUND_TRUTH):
-        truth = {int(leaf["id"]): leaf["physiology"]["state"]
-                 for leaf in read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))}
+        truth = {leaf.id: leaf.physiology["state"] for leaf in read_true_leaves(scan).leaves}
         # which true leaf the simulated sensor faced, per found leaf (majority over locations)
         votes: dict[int, Counter] = {}
         for f in scan.get_fileset(MEASUREMENTS).get_files():
-            lid = f.get_metadata("leaf_id")
-            if lid is None or f.ext != "json":
+            if f.ext != "json":  # photos and the journal
                 continue
-            hit = json.loads(f.read_raw()).get("metadata", {}).get("sim_leaf_id")
-            votes.setdefault(int(lid), Counter())[hit] += 1
+            lid = read_trace_metadata(f).leaf_id
+            hit = Trace.from_json(f.read_raw(), source=str(f.path)).metadata.get("sim_leaf_id")
+            votes.setdefault(lid, Counter())[hit] += 1
         probe_hits = {lid: c.most_common(1)[0][0] for lid, c in votes.items()}
     rows = []
-    for leaf in analysis.get("leaves", []):
-        lid = int(leaf["leaf_id"])
-        p = leaf.get("parameters", {})
-        row = {"leaf_id": lid, "n": leaf.get("n"),
-               "stress_ratio": (p.get("stress_ratio") or {}).get("mean"),
-               "fv_fm": (p.get("fv_fm") or {}).get("mean"), "flags": leaf.get("flags", [])}
+    for leaf in analysis.leaves:
+        lid = int(leaf.leaf_id)
+        p = leaf.parameters
+        row = {"leaf_id": lid, "n": leaf.n,
+               "stress_ratio": p["stress_ratio"].mean if "stress_ratio" in p else None,
+               "fv_fm": p["fv_fm"].mean if "fv_fm" in p else None, "flags": leaf.flags}
         true_leaf = probe_hits.get(lid)
         if truth:
             row["true_leaf"] = true_leaf

@@ -25,7 +25,7 @@ from typer.testing import CliRunner
 from leafprobe.cli import app
 from leafprobe.config import Config
 from leafprobe.fluorescence import analyze
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_plan
 from leafprobe.perception import reconstruct
 from leafprobe.perception._segment import segment
 from leafprobe.planning import plan
@@ -67,7 +67,7 @@ def base(tmp_path_factory):
     reconstruct(scan, CFG.reconstruct)
     segment(scan, CFG.segment)
     plan(scan, CFG.plan, CFG.rig, leaves_from="ground_truth")
-    leaf = read_json(scan.get_fileset("plan").get_file("plan"))["targets"][0]["leaf_id"]
+    leaf = read_plan(scan).targets[0].leaf_id
     run_probe(path, CFG, leaves=[leaf])
     analyze(scan, CFG.analyze)
     trace = next(f for f in scan.get_fileset("measurements").list_files() if "_loc" in f)

@@ -6,7 +6,7 @@ import numpy as np
 from PIL import Image
 
 from leafprobe.config import IntrinsicsConfig
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_true_leaves
 from leafprobe.sim.render import decode_leaf_id_png
 from leafprobe.store import GROUND_TRUTH, IMAGES, open_scan
 
@@ -24,8 +24,8 @@ def test_sim_scan_fixture(sim_scan):
     with Image.open(first.path) as im:
         assert im.size == (820, 616)
     gt = scan.get_fileset(GROUND_TRUTH)
-    leaves = read_json(gt.get_file("leaves"))
-    assert [leaf["id"] for leaf in leaves] == list(range(9))
+    leaves = read_true_leaves(gt.get_file("leaves")).leaves
+    assert [leaf.id for leaf in leaves] == list(range(9))
     # every leaf is seen in some view of the scan
     seen = set()
     for i in range(0, 80, 8):

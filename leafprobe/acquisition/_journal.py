@@ -26,15 +26,18 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
 
-from leafprobe.io import JOURNAL_EXT, JOURNAL_FILE_ID, parse_journal, read_journal_events, unfinished_leaves
+from leafprobe.artifacts import JOURNAL_SCHEMA, JournalEvent, journal_line, read_journal
+from leafprobe.io import JOURNAL_EXT, JOURNAL_FILE_ID, parse_journal
 from leafprobe.store import MEASUREMENTS, Scan
 
-#: The journal's complete events (read side; :func:`leafprobe.io.read_journal_events`).
-read_events = read_journal_events
+
+def read_events(scan: Scan) -> list[dict[str, Any]]:
+    """The journal's complete events as dicts (validated by :func:`leafprobe.artifacts.read_journal`)."""
+    return [e.model_dump(mode="json", by_alias=True, exclude_unset=True) for e in read_journal(scan)]
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Journal", "JOURNAL_FILE_ID", "read_events", "unfinished_leaves"]
+__all__ = ["Journal", "JOURNAL_FILE_ID", "read_events"]
 
 @dataclass
 class Journal:
@@ -75,16 +78,16 @@ class Journal:
         return path
 
     def record(self, step: str, *, leaf_id: int | None = None, attempt: int = 1, **data: Any) -> dict:
-        """Append an event as one line and fsync it (earlier lines are never rewritten)."""
-        event = {
-            "time": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
-            "session": self.session,
-            "leaf_id": leaf_id,
-            "step": step,
-            "attempt": attempt,
-            **data,
-        }
-        line = (json.dumps(event, separators=(",", ":"), allow_nan=False) + "\n").encode("utf-8")
+        """Append an event as one line and fsync it (earlier lines are never rewritten).
+
+        The event is validated by :class:`leafprobe.artifacts.JournalEvent` first (a field it does
+        not know is refused); ``session-start`` events carry the journal's ``schema``.
+        """
+        fields = {"schema": JOURNAL_SCHEMA} if step == "session-start" else {}
+        model = JournalEvent(**fields, time=datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+                             session=self.session, leaf_id=leaf_id, step=step, attempt=attempt, **data)
+        line = journal_line(model)
+        event = json.loads(line)
         with self.scan.lock():
             fd = os.open(self._path(), os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW)
             try:

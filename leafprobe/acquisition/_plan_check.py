@@ -175,7 +175,7 @@ def check_scan_plan(scan: Any, plan: Any, *, workspace: Workspace, kinematics: H
         leaves_from = LEAVES
     centroids: dict[int, list[float]] = {}
     if scan.has_fileset(leaves_from):
-        ids, cs, _, _ = read_leaves(scan, leaves_from)
+        ids, cs, _ = read_leaves(scan, leaves_from)
         centroids = {int(i): c.tolist() for i, c in zip(ids, cs) if np.all(np.isfinite(c))}
     if isinstance(plan, dict) and isinstance(plan.get("targets"), list):
         plan = dict(plan)

@@ -68,9 +68,10 @@ from numpy.typing import ArrayLike, NDArray
 from leafprobe.acquisition._journal import Journal
 from leafprobe.acquisition._plan_check import check_scan_plan
 from leafprobe.clock import Clock, RealClock
-from leafprobe.errors import InputDataError
+from leafprobe.errors import ArtifactError, InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
-from leafprobe.io import read_json
+from leafprobe.artifacts import (PhotoMetadata, TraceMetadata, photo_metadata, read_plan, read_scan_record,
+                                 trace_metadata)
 from leafprobe.locks import rig_lock
 from leafprobe.store import MEASUREMENTS, PLAN, Scan, open_scan, stage
 
@@ -233,7 +234,10 @@ def probe(
     """
     clock = clock or RealClock()
     t0 = time.perf_counter()
-    plan = read_json(scan.get_fileset(PLAN).get_file("plan"))
+    try:
+        plan = read_plan(scan).model_dump(mode="json", by_alias=True)  # validated; the legs walk its dicts
+    except ArtifactError as err:
+        raise ArtifactError(f"{err}; nothing was moved") from None
     # the whole plan is checked before the first move
     check_scan_plan(scan, plan, workspace=rig.cnc.workspace, kinematics=kinematics, params=plan_params)
     targets = list(plan.get("targets", []))
@@ -359,10 +363,9 @@ class _LeafRun:
         self.clock.sleep(self.settle_s)
         rgb = self.rig.camera.grab()
         cnc = self.rig.cnc.get_position()
-        self.scan.append_file(MEASUREMENTS, f"leaf{self.leaf_id}_{name}", encode_jpeg(rgb), "jpg", {
-            "leaf_id": self.leaf_id, "cnc_m": cnc.tolist(), "pan_rad": pose["pan"], "tilt_rad": pose["tilt"],
-            "session": self.session, "attempt": self.attempt,
-        })
+        self.scan.append_file(MEASUREMENTS, f"leaf{self.leaf_id}_{name}", encode_jpeg(rgb), "jpg", photo_metadata(
+            PhotoMetadata(leaf_id=self.leaf_id, cnc_m=cnc.tolist(), pan_rad=pose["pan"], tilt_rad=pose["tilt"],
+                          session=self.session, attempt=self.attempt)))
         self.journal.record(name, leaf_id=self.leaf_id, attempt=self.attempt, file=f"leaf{self.leaf_id}_{name}")
         self.images.append((rgb, self.kin.camera_pose(cnc, *self.kin.device_angles(pose["pan"], pose["tilt"]))))
 
@@ -485,11 +488,10 @@ class _LeafRun:
             # the spot measured on the leaf: the plan's surface point, moved by the stereo correction
             spot = (np.asarray(locs[k]["point_m"], dtype=float) + corr[k] * axis).round(6).tolist() \
                 if locs and locs[k].get("point_m") is not None else None
-            self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", {
-                "leaf_id": self.leaf_id, "location": k, "offset_m": (goal - sensor_g).tolist(), "protocol": name,
-                "gap_mm": gaps[k], "correction_mm": round(float(corr[k]) * 1000.0, 3), "location_m": spot,
-                "session": self.journal.session, "attempt": self.attempt,
-            })
+            self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", trace_metadata(
+                TraceMetadata(leaf_id=self.leaf_id, location=k, offset_m=(goal - sensor_g).tolist(), protocol=name,
+                              gap_mm=gaps[k], correction_mm=round(float(corr[k]) * 1000.0, 3), location_m=spot,
+                              session=self.journal.session, attempt=self.attempt)))
             self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)
             count += 1
         if hop > 0:
@@ -560,14 +562,13 @@ def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, 
     if any(getattr(rig_cfg, d).backend == "sim" for d in ("camera", "ambit")):
         from leafprobe.sim.twin import DigitalTwin
 
-        plant = (scan.get_metadata("leafprobe") or {}).get("plant")
-        if not plant:
+        plant = read_scan_record(scan).plant
+        if plant is None:
             raise InputDataError(
                 f"scan '{scan.id}' was not taken on the simulated rig (no plant in its metadata); "
                 "configure a real rig (--config) to probe it"
             )
-        twin = DigitalTwin.from_config(config, plant=plant["kind"], seed=int(plant["seed"]),
-                                       leaves=plant.get("leaves"))
+        twin = DigitalTwin.from_config(config, plant=plant.kind, seed=plant.seed, leaves=plant.leaves)
         pp = config.probe
         if pp.sim_leaf_shift_m > 0 or pp.sim_leaf_angle_deg > 0:
             twin.move_leaves(seed=pp.sim_movement_seed, max_shift_m=pp.sim_leaf_shift_m,

@@ -32,7 +32,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.geometry import HeadKinematics, aim_angles, shortest_delta
-from leafprobe.io import encode_json
+from leafprobe.artifacts import (ScanRecord, TrueCamerasFile, TrueLeavesFile, jsonable, scan_record_metadata,
+                                 write_scan_record,
+                                 write_true_cameras, write_true_leaves)
 from leafprobe.store import GROUND_TRUTH, IMAGES, Scan
 
 if TYPE_CHECKING:
@@ -324,14 +326,14 @@ def run_scan(
                 progress(i + 1, total)
         if gt_w is not None:
             plant = twin.plant
-            gt_w.write_raw("leaves", encode_json([leaf.to_json() for leaf in plant.leaves]), "json")
+            write_true_leaves(gt_w, TrueLeavesFile(leaves=jsonable([leaf.to_json() for leaf in plant.leaves])))
             gt_w.write_raw("mesh", mesh_to_ply(plant.mesh.vertices, plant.mesh.faces, plant.face_leaf_id,
                                                 plant.face_part), "ply")
-            gt_w.write_raw("cameras", encode_json({
-                "intrinsics": intr.to_colmap(),
-                "convention": "world-to-camera (OpenCV/COLMAP); tvec in mm, tvec_m in metres",
-                "cameras": cameras,
-            }), "json")
+            write_true_cameras(gt_w, TrueCamerasFile(
+                intrinsics=intr.to_colmap(),
+                convention="world-to-camera (OpenCV/COLMAP); tvec in mm, tvec_m in metres",
+                cameras=cameras,
+            ))
             gt_w.set_metadata({"plant": plant_info or {"kind": plant.kind, "seed": plant.seed,
                                                        "leaves": len(plant.leaves)}})
     rig_cfg = rig.config.model_dump(mode="json") if rig.config is not None else None
@@ -354,7 +356,7 @@ def run_scan(
     if twin is not None:
         meta["plant"] = plant_info or {"kind": twin.plant.kind, "seed": twin.plant.seed,
                                        "leaves": len(twin.plant.leaves)}
-    scan.set_metadata("leafprobe", meta)
+    write_scan_record(scan, ScanRecord.model_validate(jsonable(meta)))
     return ScanResult(views=total, seconds=time.perf_counter() - t_wall, rig_seconds=rig.clock.time() - t_rig,
                       path_m=path_m)
 
@@ -469,7 +471,7 @@ def acquire_scan(
                 os.rename(scan_path, trash)
                 shutil.rmtree(trash, ignore_errors=True)
                 replaced = True
-            scan = db.create_scan(scan_path.name, metadata={"leafprobe": {ACQUISITION_KEY: "incomplete"}})
+            scan = db.create_scan(scan_path.name, metadata=scan_record_metadata(ScanRecord(acquisition="incomplete")))
             try:
                 with rig:
                     info = {"kind": kind, "seed": int(seed), "leaves": len(twin.plant.leaves)} if twin else None

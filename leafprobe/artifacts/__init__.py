@@ -35,11 +35,12 @@ leafprobe.errors.ArtifactError: plan.json has schema 'leafprobe.plan/2', newer t
 from leafprobe.artifacts._analysis import (AnalysisFile, Heterogeneity, LeafAnalysis, LeafMean, MeasurementAnalysis,
                                            Outlier, ParameterStats, PlantAnalysis, Stats, WindowValue)
 from leafprobe.artifacts._base import Artifact, Record, jsonable, parse_schema
+from leafprobe.artifacts._docs import ARTIFACTS, BEGIN, DOCUMENTED, END, format_tables, replace_tables, schema_files
 from leafprobe.artifacts._cameras import CameraModel, CameraRecord, CamerasFile, TrueCamera, TrueCamerasFile
 from leafprobe.artifacts._io import (has_artifact, journal_line, photo_metadata, read_analysis, read_cameras,
                                      read_journal, read_leaf_records, read_leaves, read_photo_metadata, read_plan,
                                      read_scan_record, read_trace_metadata, read_true_cameras, read_true_leaves,
-                                     read_voxels, trace_metadata, write_analysis, write_cameras, write_leaves,
+                                     read_voxels, scan_record_metadata, trace_metadata, unfinished_leaves, write_analysis, write_cameras, write_leaves,
                                      write_plan, write_scan_record, write_true_cameras, write_true_leaves,
                                      write_voxels)
 from leafprobe.artifacts._leaves import Leaf, LeafLocation, LeavesFile, TrueLeaf, TrueLeavesFile, Vec3
@@ -49,12 +50,9 @@ from leafprobe.artifacts._plan import (UNREACHABLE_REASONS, HeadPose, PlanFile, 
 from leafprobe.artifacts._scan import SCAN_RECORD_KEY, PlantRecord, ScanRecord
 from leafprobe.artifacts._voxels import Voxels
 
-#: Every model of a whole file, in pipeline order (the JSON Schemas and the docs tables follow it).
-ARTIFACTS: tuple[type[Artifact], ...] = (ScanRecord, TrueLeavesFile, TrueCamerasFile, CamerasFile, Voxels,
-                                         LeavesFile, PlanFile, PhotoMetadata, TraceMetadata, AnalysisFile)
 
 __all__ = [
-    "ARTIFACTS", "Artifact", "Record", "jsonable", "parse_schema",
+    "ARTIFACTS", "DOCUMENTED", "BEGIN", "END", "format_tables", "replace_tables", "schema_files", "Artifact", "Record", "jsonable", "parse_schema",
     "Vec3", "LeafLocation", "Leaf", "LeavesFile", "TrueLeaf", "TrueLeavesFile",
     "HeadPose", "PlanLocation", "PlanTarget", "PlanSegment", "Unreachable", "PlanFile", "UNREACHABLE_REASONS",
     "CameraModel", "CameraRecord", "CamerasFile", "TrueCamera", "TrueCamerasFile",
@@ -65,6 +63,6 @@ __all__ = [
     "read_leaves", "write_leaves", "read_true_leaves", "write_true_leaves", "read_leaf_records",
     "read_plan", "write_plan", "read_cameras", "write_cameras", "read_true_cameras", "write_true_cameras",
     "read_analysis", "write_analysis", "read_voxels", "write_voxels", "read_scan_record", "write_scan_record",
-    "read_trace_metadata", "trace_metadata", "read_photo_metadata", "photo_metadata", "read_journal",
-    "journal_line", "has_artifact",
+    "scan_record_metadata", "read_trace_metadata", "trace_metadata", "read_photo_metadata", "photo_metadata", "read_journal",
+    "journal_line", "unfinished_leaves", "has_artifact",
 ]

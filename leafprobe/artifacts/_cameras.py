@@ -52,6 +52,7 @@ class CamerasFile(Artifact):
     image_size: list[int] | None = Field(None, min_length=2, max_length=2, description="[width, height] of the pictures, px.")
     fit: dict[str, Any] | None = Field(None, description="Silhouette fit of the cameras (perception._fit: score, bad_views, views, ...).")
     self_calibration: dict[str, Any] | None = Field(None, description="Self-calibration summary (degrees, mm), when it ran.")
+    comment: str | None = Field(None, description="Free text: where the cameras come from (hand-made files).")
 
 
 class TrueCamera(Record):

@@ -30,8 +30,8 @@ __all__ = [
     "read_leaves", "write_leaves", "read_true_leaves", "write_true_leaves", "read_leaf_records",
     "read_plan", "write_plan", "read_cameras", "write_cameras", "read_true_cameras", "write_true_cameras",
     "read_analysis", "write_analysis", "read_voxels", "write_voxels", "read_scan_record", "write_scan_record",
-    "read_trace_metadata", "trace_metadata", "read_photo_metadata", "photo_metadata", "read_journal",
-    "journal_line", "has_artifact",
+    "scan_record_metadata", "read_trace_metadata", "trace_metadata", "read_photo_metadata", "photo_metadata", "read_journal",
+    "journal_line", "unfinished_leaves", "has_artifact",
 ]
 
 A = TypeVar("A", bound=Artifact)
@@ -161,9 +161,14 @@ def read_scan_record(scan: Scan) -> ScanRecord:
                                     fix=f"restore {scan.path}/metadata/metadata.json or take the scan again")
 
 
+def scan_record_metadata(record: ScanRecord) -> dict[str, Any]:
+    """The scan metadata holding ``record`` (for ``Database.create_scan(..., metadata=)``)."""
+    return {SCAN_RECORD_KEY: record.model_dump(mode="json", by_alias=True, exclude_none=True)}
+
+
 def write_scan_record(scan: Scan, record: ScanRecord) -> None:
     """Replace the scan's ``leafprobe`` metadata by ``record``."""
-    scan.set_metadata(SCAN_RECORD_KEY, record.model_dump(mode="json", by_alias=True, exclude_none=True))
+    scan.set_metadata(SCAN_RECORD_KEY, scan_record_metadata(record)[SCAN_RECORD_KEY])
 
 
 # ------------------------------------------------------------------ measurements (probe output)
@@ -209,6 +214,19 @@ def read_journal(scan: Scan) -> list[JournalEvent]:
             raise ArtifactError(f"event {n} of {f.path} does not follow '{JOURNAL_SCHEMA}' ({first_error(err)}); "
                                 f"restore it or run `leafprobe probe --fresh {scan.path}` to start over") from None
     return out
+
+
+def unfinished_leaves(events: list[JournalEvent]) -> list[int]:
+    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there)."""
+    state: dict[int, bool] = {}
+    for e in events:
+        if e.leaf_id is None:
+            continue
+        if e.step == "start":
+            state[e.leaf_id] = False
+        elif e.step == "done":
+            state[e.leaf_id] = True
+    return sorted(leaf for leaf, done in state.items() if not done)
 
 
 def journal_line(event: JournalEvent) -> bytes:

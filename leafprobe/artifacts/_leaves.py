@@ -14,8 +14,8 @@ from leafprobe.artifacts._base import Artifact, Record
 
 __all__ = ["Vec3", "LeafLocation", "Leaf", "LeavesFile", "TrueLeaf", "TrueLeavesFile"]
 
-#: A point or direction [x, y, z] in the world (CNC) frame.
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+#: A point or direction [x, y, z] in the world (CNC) frame (finite numbers).
+Vec3 = Annotated[list[Annotated[float, Field(allow_inf_nan=False)]], Field(min_length=3, max_length=3)]
 
 
 class LeafLocation(Record):
@@ -35,9 +35,9 @@ class _LeafBase(Record):
 class Leaf(_LeafBase):
     """One leaf found by ``segment`` (``leaves/leaves.json``)."""
 
-    points: int = Field(ge=0, description="Cloud points of the leaf.")
-    flatness: float = Field(description="sqrt(λ3/λ2) of the trimmed plane fit (0 = flat), unitless.")
-    flags: list[str] = Field(description="too_small, too_curled, carved_thick, unresolved, no_margin.")
+    points: int | None = Field(None, ge=0, description="Cloud points of the leaf.")
+    flatness: float | None = Field(None, description="sqrt(λ3/λ2) of the trimmed plane fit (0 = flat), unitless.")
+    flags: list[str] = Field([], description="too_small, too_curled, carved_thick, unresolved, no_margin.")
     instance: int | None = Field(None, description="The instance label it came from (segmented.ply).")
     width_m: float | None = Field(None, description="Footprint width, m.")
     length_m: float | None = Field(None, description="Footprint length, m.")

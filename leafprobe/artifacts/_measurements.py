@@ -55,7 +55,7 @@ class TraceMetadata(Artifact):
     location: int | list[float] = Field(description="Location index K (or [u, v] on the leaf, older probes).")
     offset_m: Vec3 | None = Field(None, description="Sensor pose minus the planned sensor pose, m, world frame.")
     location_m: Vec3 | None = Field(None, description="The spot measured on the leaf (the plan's point moved by the stereo correction), m, world frame.")
-    protocol: str = Field(description="Protocol name.")
+    protocol: str | None = Field(None, description="Protocol name (null: the trace names its own).")
     gap_mm: float | None = Field(None, description="Planned sensor gap, mm.")
     correction_mm: float | None = Field(None, description="Stereo correction along the sensor axis, mm.")
     session: str | None = Field(None, description="Probe session id (journal).")

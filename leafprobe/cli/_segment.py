@@ -22,17 +22,17 @@ def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = 
     if json_:
         emit_json({"scan": str(s.path), **summary})
         return
-    from leafprobe.io import read_json
+    from leafprobe.artifacts import read_leaves
 
-    leaves = read_json(s.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(s).leaves
     typer.echo(f"{summary['leaves']} leaves in {summary['points']} points ({summary['seconds']:.1f} s)")
     for w in summary["warnings"]:
         typer.echo(f"warning: {w}", err=True)
     for leaf in leaves:
-        c = [round(v * 1000, 1) for v in leaf["centroid_m"]]
-        n = [round(v, 3) for v in leaf["normal"]]
-        typer.echo(f"  leaf {leaf['id']:2d}: centroid {c} mm, normal {n}, area {leaf['area_m2'] * 1e4:.1f} cm2"
-                   f"{', ' + ', '.join(leaf['flags']) if leaf['flags'] else ''}")
+        c = [round(v * 1000, 1) for v in leaf.centroid_m]
+        n = [round(v, 3) for v in leaf.normal]
+        typer.echo(f"  leaf {leaf.id:2d}: centroid {c} mm, normal {n}, area {leaf.area_m2 * 1e4:.1f} cm2"
+                   f"{', ' + ', '.join(leaf.flags) if leaf.flags else ''}")
 
 
 @app.command("evaluate")

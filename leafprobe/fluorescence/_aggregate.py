@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from leafprobe.errors import StoreError
-from leafprobe.io import read_journal_events, unfinished_leaves
+from leafprobe.errors import ArtifactError, StoreError
+from leafprobe.artifacts import read_journal, unfinished_leaves
 
 logger = logging.getLogger(__name__)
 
@@ -194,8 +194,8 @@ def flag_unfinished_probes(scan: Any, leaves: list[dict[str, Any]]) -> list[int]
         The unfinished leaf ids (also those without an analysed trace).
     """
     try:
-        unfinished = unfinished_leaves(read_journal_events(scan))
-    except StoreError as err:  # the flag is advice: a damaged journal must not stop the analysis
+        unfinished = unfinished_leaves(read_journal(scan))
+    except (StoreError, ArtifactError) as err:  # the flag is advice: a damaged journal must not stop the analysis
         logger.warning("%s; leaves whose probe did not finish are not flagged", err)
         unfinished = []
     for lf in leaves:

@@ -15,7 +15,6 @@ ratio (:mod:`~leafprobe.fluorescence._stress`) and the light-response curve
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import re
@@ -24,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from leafprobe.artifacts import AnalysisFile, jsonable, read_trace_metadata, write_analysis
 from leafprobe.errors import FilesetMissingError, InputDataError, ProtocolError, TraceError
 from leafprobe.fluorescence import _parameters as P
 from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant, flag_unfinished_probes
@@ -42,7 +42,7 @@ __all__ = ["TraceAnalysis", "analyze_trace", "resolve_protocol", "analyze", "MEA
 #: File ids of trace files in the ``measurements`` fileset.
 MEASUREMENT_FILE_RE = re.compile(r"^leaf(?P<leaf>[A-Za-z0-9\-]+)_loc(?P<loc>\d+)$")
 #: Schema tag of ``analysis.json``.
-ANALYSIS_SCHEMA = "leafprobe.analysis/1"
+ANALYSIS_SCHEMA = AnalysisFile.SCHEMA
 
 
 @dataclass
@@ -483,15 +483,14 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     override = load_protocol(params.protocol) if params.protocol else None
     measurements: list[dict] = []
     for n, fi in enumerate(files, 1):
-        md = fi.get_metadata() or {}
+        md = read_trace_metadata(fi)
         m = MEASUREMENT_FILE_RE.match(fi.id)
-        leaf_id = md.get("leaf_id", _int_or_str(m.group("leaf")))
         entry: dict[str, Any] = {
             "file": fi.filename,
-            "leaf_id": leaf_id,
+            "leaf_id": md.leaf_id,
             "location_index": int(m.group("loc")),
-            "location": md.get("location"),
-            "gap_mm": md.get("gap_mm"),
+            "location": md.location,
+            "gap_mm": md.gap_mm,
         }
         try:
             trace = Trace.from_json(fi.read_raw(), source=str(fi.path))
@@ -500,7 +499,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
             elif "protocol_spec" in trace.metadata or trace.protocol in builtin_protocols():
                 proto = resolve_protocol(trace)
             else:
-                proto = resolve_protocol(trace, md.get("protocol"))
+                proto = resolve_protocol(trace, md.protocol)
             res = analyze_trace(trace, proto, saturation_counts=params.saturation_counts,
                                 min_signal_counts=params.min_signal_counts, absorptance=params.absorptance,
                                 ambient_dark_max_umol=params.ambient_dark_max_umol)
@@ -510,7 +509,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
                 entry["light_curve"] = res.light_curve
         except (TraceError, ProtocolError) as err:
             logger.warning("%s: %s", fi.filename, err)
-            entry.update(protocol=md.get("protocol"), parameters={}, flags=["error"], windows={}, error=str(err))
+            entry.update(protocol=md.protocol, parameters={}, flags=["error"], windows={}, error=str(err))
         measurements.append(entry)
         if progress is not None:
             progress(n, len(files))
@@ -525,8 +524,9 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         "leaves": leaves,
         "plant": plant,
     }
+    analysis = AnalysisFile.model_validate(jsonable(doc))
     with scan.write_fileset(ANALYSIS, metadata={"schema": ANALYSIS_SCHEMA, "params": params.model_dump(mode="json")}) as w:
-        w.write_raw("analysis", json.dumps(doc, indent=1, allow_nan=False).encode("utf-8"), "json")
+        write_analysis(w, analysis)
     return {
         "scan": scan.id,
         "measurements": len(measurements),
@@ -536,6 +536,3 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         "plant": plant,
     }
 
-
-def _int_or_str(s: str) -> int | str:
-    return int(s) if s.isdigit() else s

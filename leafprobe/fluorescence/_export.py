@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import csv
 import io as _io
-import json
 import math
 from typing import Any, Iterable, TextIO
 
+from leafprobe.artifacts import read_analysis, read_journal, read_leaves, read_trace_metadata
 from leafprobe.errors import FilesetMissingError
 
 __all__ = ["COLUMNS", "export_rows", "write_csv", "header"]
@@ -63,10 +63,6 @@ def header() -> list[str]:
     return [f"{name} [{unit}]" for name, unit, _ in COLUMNS]
 
 
-def _json(f: Any) -> Any:
-    return json.loads(f.read_raw())
-
-
 def export_rows(scan: Any) -> list[dict[str, Any]]:
     """One dict per analysed measurement of ``scan`` (keys: the third item of :data:`COLUMNS`).
 
@@ -81,38 +77,28 @@ def export_rows(scan: Any) -> list[dict[str, Any]]:
         raise FilesetMissingError(
             f"scan '{scan.id}' has no analysis; run `leafprobe analyze {scan.path}` first"
         )
-    doc = _json(scan.get_fileset(ANALYSIS).get_file("analysis"))
+    doc = read_analysis(scan)
     offsets: dict[str, list[float]] = {}
-    times: dict[str, str] = {}
     if scan.has_fileset(MEASUREMENTS):
-        fs = scan.get_fileset(MEASUREMENTS)
-        for fi in fs.get_files():
-            off = fi.get_metadata("offset_m")
-            if off is not None:
-                offsets[fi.filename] = off
-            if fi.ext == "jsonl":
-                for line in fi.read_text().splitlines():
-                    try:
-                        ev = json.loads(line)
-                    except json.JSONDecodeError:
-                        continue
-                    if isinstance(ev, dict) and ev.get("step") == "trace" and ev.get("file"):
-                        times[f"{ev['file']}.json"] = str(ev.get("time"))
+        for fi in scan.get_fileset(MEASUREMENTS).get_files():
+            if fi.ext == "json":
+                off = read_trace_metadata(fi).offset_m
+                if off is not None:
+                    offsets[fi.filename] = off
+    times = {f"{ev.file}.json": ev.time for ev in read_journal(scan) if ev.step == "trace" and ev.file}
     centroids: dict[Any, list[float]] = {}
     if scan.has_fileset(LEAVES) and scan.get_fileset(LEAVES).has_file("leaves"):
-        for k, leaf in enumerate(_json(scan.get_fileset(LEAVES).get_file("leaves"))):
-            if isinstance(leaf, dict) and "centroid_m" in leaf:
-                centroids[leaf.get("id", k)] = leaf["centroid_m"]
+        centroids = {leaf.id: leaf.centroid_m for leaf in read_leaves(scan).leaves}
     rows = []
-    for m in doc.get("measurements", []):
-        p = m.get("parameters") or {}
+    for m in doc.measurements:
+        p = m.parameters
         row: dict[str, Any] = {
-            "scan": scan.id, "leaf": m.get("leaf_id"), "location": m.get("location_index"),
-            "time": times.get(m.get("file"), ""), "protocol": m.get("protocol") or "",
-            "fo_prime_source": m.get("fo_prime_source") or "",
-            "flags": ";".join(m.get("flags") or []),
+            "scan": scan.id, "leaf": m.leaf_id, "location": m.location_index,
+            "time": times.get(m.file, ""), "protocol": m.protocol or "",
+            "fo_prime_source": m.fo_prime_source or "",
+            "flags": ";".join(m.flags),
         }
-        c, off = centroids.get(m.get("leaf_id")), offsets.get(m.get("file"))
+        c, off = centroids.get(m.leaf_id), offsets.get(m.file)
         for j, key in enumerate(("x_mm", "y_mm", "z_mm")):
             row[key] = round(1000.0 * (float(c[j]) + (float(off[j]) if off else 0.0)), 3) if c else None
         for key in _PARAMS:

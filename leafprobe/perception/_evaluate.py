@@ -16,8 +16,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from leafprobe.errors import FilesetMissingError, InputDataError
-from leafprobe.io import read_json
-from leafprobe.store import GROUND_TRUTH, LEAVES, Scan
+from leafprobe.artifacts import (CameraRecord, CamerasFile, read_cameras, read_leaves, read_true_cameras,
+                                 read_true_leaves, write_cameras)
+from leafprobe.store import GROUND_TRUTH, Scan
 
 logger = logging.getLogger(__name__)
 
@@ -123,15 +124,13 @@ def evaluate(scan: Scan, *, min_area_cm2: float = 4.0, max_distance_mm: float = 
     """
     if min_area_cm2 < 0:
         raise InputDataError(f"--min-area-cm2 must be >= 0, got {min_area_cm2}")
-    found = read_json(scan.get_fileset(LEAVES).get_file("leaves"))
+    found = [leaf.model_dump() for leaf in read_leaves(scan).leaves]
     if not scan.has_fileset(GROUND_TRUTH):
         raise FilesetMissingError(
             f"scan '{scan.id}' has no fileset '{GROUND_TRUTH}': only a simulated scan (`leafprobe scan` on the "
             "simulated rig) has ground truth to evaluate against"
         )
-    truth = read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))
-    if not isinstance(found, list) or not isinstance(truth, list):
-        raise InputDataError("leaves.json must hold a JSON list of leaves (docs/architecture.md)")
+    truth = [leaf.model_dump() for leaf in read_true_leaves(scan).leaves]
     return match_leaves(found, truth, max_distance_m=max_distance_mm * 1e-3, min_area_m2=min_area_cm2 * 1e-4)
 
 
@@ -207,17 +206,16 @@ def write_true_cameras(scan: Scan) -> int:
     FilesetMissingError
         The scan has no ground truth (not a simulated scan).
     """
-    from leafprobe.io import encode_json
     from leafprobe.store import CAMERAS
 
     if not scan.has_fileset(GROUND_TRUTH):
         raise FilesetMissingError(f"scan '{scan.id}' has no fileset '{GROUND_TRUTH}' (not a simulated scan)")
-    gt = read_json(scan.get_fileset(GROUND_TRUTH).get_file("cameras"))
-    images = {shot: {"camera_model": gt["intrinsics"], "rotmat": cam["rotmat"], "tvec": cam["tvec"],
-                     "registered": True, "excluded": False, "residual_mm": None}
-              for shot, cam in gt["cameras"].items()}
+    gt = read_true_cameras(scan)
+    images = {shot: CameraRecord(camera_model=gt.intrinsics, rotmat=cam.rotmat, tvec=cam.tvec, registered=True,
+                                 excluded=False, residual_mm=None)
+              for shot, cam in gt.cameras.items()}
     with scan.write_fileset(CAMERAS, metadata={"source": "ground_truth"}) as w:
-        w.write_raw("cameras", encode_json({"source": "ground_truth", "images": images}), "json")
+        write_cameras(w, CamerasFile(source="ground_truth", images=images))
     return len(images)
 
 
@@ -245,20 +243,20 @@ def target_mask_support(scan: Scan, leaves: list[dict]) -> list[dict]:
     """
     from leafprobe.geometry import CameraIntrinsics, CameraPose
     from leafprobe.io import read_mask
-    from leafprobe.store import CAMERAS, MASKS
+    from leafprobe.store import MASKS
 
-    cams = read_json(scan.get_fileset(CAMERAS).get_file("cameras"))["images"]
+    cams = read_cameras(scan).images
     masks_fs = scan.get_fileset(MASKS)
     pts = np.array([leaf["centroid_m"] for leaf in leaves], dtype=float).reshape(-1, 3)
     in_frame = np.zeros(len(pts), dtype=int)
     in_mask = np.zeros(len(pts), dtype=int)
     for f in masks_fs.get_files():
         rec = cams.get(f.id)
-        if rec is None or rec.get("excluded"):
+        if rec is None or rec.excluded:
             continue
         mask = read_mask(f)
-        intr = CameraIntrinsics.from_colmap(rec["camera_model"])
-        pose = CameraPose.from_romi(rec["rotmat"], rec["tvec"])
+        intr = CameraIntrinsics.from_colmap(rec.camera_model.model_dump())
+        pose = CameraPose.from_romi(rec.rotmat, rec.tvec)
         uv, depth = pose.project(pts, intr)
         sx, sy = mask.shape[1] / intr.width, mask.shape[0] / intr.height
         u, v = np.floor(uv[:, 0] * sx).astype(int), np.floor(uv[:, 1] * sy).astype(int)

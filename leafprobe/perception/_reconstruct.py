@@ -18,10 +18,11 @@ from typing import Any, Callable, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from leafprobe.artifacts import CamerasFile, Voxels, jsonable, read_cameras, read_scan_record, write_cameras, write_voxels
 from leafprobe.config import RigConfig, ReconstructParams
 from leafprobe.errors import ConfigError, FilesetMissingError, InputDataError
 from leafprobe.geometry import CameraIntrinsics, CameraPose
-from leafprobe.io import encode_json, encode_point_cloud
+from leafprobe.io import encode_point_cloud
 from leafprobe.perception._carve import CarveResult, carve
 from leafprobe.perception._fit import FitScore, fit_score
 from leafprobe.perception._masks import plant_mask
@@ -157,18 +158,16 @@ def scan_rig(scan: Scan, rig_config: RigConfig | None) -> tuple[CameraIntrinsics
 
     if rig_config is not None:
         return rig_config.intrinsics.to_intrinsics(), rig_config.kinematics.to_kinematics()
-    md = scan.get_metadata("leafprobe", {}) or {}
-    if isinstance(md.get("rig"), dict):
+    md = read_scan_record(scan)
+    taken = CameraIntrinsics.from_colmap(md.intrinsics.model_dump()) if md.intrinsics is not None else None
+    if md.rig is not None:
         try:
-            rig = RigConfig.model_validate(md["rig"])
+            rig = RigConfig.model_validate(md.rig)
         except Exception as err:
             raise ConfigError(f"scan '{scan.id}' records a rig configuration that does not validate ({err}); give --config RIG.toml") from None
-        intr = rig.intrinsics.to_intrinsics()
-        if isinstance(md.get("intrinsics"), dict):
-            intr = CameraIntrinsics.from_colmap(md["intrinsics"])
-        return intr, rig.kinematics.to_kinematics()
-    if isinstance(md.get("intrinsics"), dict) and isinstance(md.get("kinematics"), dict):
-        return CameraIntrinsics.from_colmap(md["intrinsics"]), KinematicsConfig.model_validate(md["kinematics"]).to_kinematics()
+        return taken or rig.intrinsics.to_intrinsics(), rig.kinematics.to_kinematics()
+    if taken is not None and md.kinematics is not None:
+        return taken, KinematicsConfig.model_validate(md.kinematics).to_kinematics()
     raise ConfigError(
         f"scan '{scan.id}' records no rig (camera intrinsics and head kinematics); give a rig "
         "configuration with --config RIG.toml (e.g. from `leafprobe calibrate`)"
@@ -252,8 +251,15 @@ def _colmap_cameras(images, ids, prior_poses, intrinsics, progress, max_residual
     return colmap_cameras(images, prior_poses, intrinsics, progress=progress, max_residual_m=max_residual_m)
 
 
-def cameras_from_json(data: dict, ids: list[str]) -> tuple[list[CameraPose], CameraIntrinsics, NDArray[np.bool_], NDArray[np.float64]]:
-    """Cameras of a ``cameras.json`` (as written by :func:`reconstruct`) for the given image ids.
+def cameras_from_json(data: CamerasFile | dict, ids: list[str]) -> tuple[list[CameraPose], CameraIntrinsics, NDArray[np.bool_], NDArray[np.float64]]:
+    """Cameras of a ``cameras.json`` for the given image ids.
+
+    Parameters
+    ----------
+    data : CamerasFile or dict
+        The file as :func:`leafprobe.artifacts.read_cameras` reads it (a dict is validated the same way).
+    ids : list of str
+        Image file ids.
 
     Returns
     -------
@@ -268,23 +274,24 @@ def cameras_from_json(data: dict, ids: list[str]) -> tuple[list[CameraPose], Cam
     Raises
     ------
     InputDataError
-        An image id is missing from the file, or a record is malformed.
+        An image id is missing from the file, or its camera model is unknown.
+    ArtifactError
+        ``data`` does not follow the schema of ``cameras.json``.
     """
-    images = data.get("images") if isinstance(data, dict) else None
-    if not isinstance(images, dict):
-        raise InputDataError("cameras.json has no 'images' object; re-run `leafprobe reconstruct`")
+    if not isinstance(data, CamerasFile):
+        data = CamerasFile.validate_data(data, where="cameras.json", fix="re-run `leafprobe reconstruct`")
+    images = data.images
     missing = [i for i in ids if i not in images]
     if missing:
         raise InputDataError(f"cameras.json has no camera for {len(missing)} image(s) (first: '{missing[0]}'); "
                              "re-run `leafprobe reconstruct --poses robot|colmap`")
     try:
-        poses = [CameraPose.from_romi(images[i]["rotmat"], images[i]["tvec"]) for i in ids]
-        intr = CameraIntrinsics.from_colmap(images[ids[0]]["camera_model"])
+        poses = [CameraPose.from_romi(images[i].rotmat, images[i].tvec) for i in ids]
+        intr = CameraIntrinsics.from_colmap(images[ids[0]].camera_model.model_dump())
     except (KeyError, TypeError, ValueError) as err:
         raise InputDataError(f"cameras.json is malformed ({err}); re-run `leafprobe reconstruct`") from None
-    excluded = np.array([bool(images[i].get("excluded", False)) for i in ids])
-    res = np.array([np.nan if images[i].get("residual_mm") is None else float(images[i]["residual_mm"]) / 1000.0
-                    for i in ids])
+    excluded = np.array([images[i].excluded for i in ids])
+    res = np.array([np.nan if images[i].residual_mm is None else images[i].residual_mm / 1000.0 for i in ids])
     return poses, intr, excluded, res
 
 
@@ -481,9 +488,7 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
         raise ConfigError(f"unknown pose source {poses!r}; use 'robot', 'colmap' or 'cameras'")
     previous = None
     if poses == "cameras" and CAMERAS in scan.list_filesets():
-        from leafprobe.io import read_json
-
-        previous = read_json(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME))
+        previous = read_cameras(scan)
     t_start = time.perf_counter()
     seconds: dict[str, float] = {}
     state = {"done": 0, "total": 1}
@@ -614,7 +619,7 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
         for i, fid in enumerate(ids)
     }
     if previous:
-        source_poses = previous.get("source", poses)
+        source_poses = previous.source
     elif poses == "cameras":
         source_poses = "romi_metadata"
     else:
@@ -628,8 +633,7 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
                "shape": list(occ.shape), "bbox_mm": (bbox * 1000).tolist(), "bbox_source": source,
                "min_views": min_views, "tolerance": params.tolerance, "views_used": n_used, "poses": poses,
                "points": len(points), "units": "mm"}
-    npz = io.BytesIO()
-    np.savez_compressed(npz, occupancy=occ, origin_m=result.origin_m, voxel_m=np.float64(result.voxel_m))
+    voxels = Voxels(occupancy=occ, origin_m=result.origin_m.tolist(), voxel_m=float(result.voxel_m))
     ply = encode_point_cloud(points, normals)
     with ThreadPoolExecutor(max_workers=2) as pool:
         pngs = list(pool.map(_mask_png, masks))
@@ -637,9 +641,9 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     with scan.write_filesets({MASKS: mask_md, CAMERAS: {"source": source_poses, "fit": fit_short}, POINTCLOUD: grid_md}) as fs:
         for fid, data in zip(ids, pngs):
             fs[MASKS].write_raw(fid, data, "png", metadata={"channel": "mask", "image_id": fid})
-        fs[CAMERAS].write_raw(CAMERAS_NAME, encode_json(cameras_json), "json")
+        write_cameras(fs[CAMERAS], CamerasFile.model_validate(jsonable(cameras_json)))
         fs[POINTCLOUD].write_raw(PLY_NAME, ply, "ply")
-        fs[POINTCLOUD].write_raw(VOXELS_NAME, npz.getvalue(), "npz")
+        write_voxels(fs[POINTCLOUD], voxels)
     tick()
     lap("write", t0)
     seconds["total"] = round(time.perf_counter() - t_start, 4)

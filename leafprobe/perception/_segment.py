@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.config import SegmentParams
 from leafprobe.errors import InputDataError
-from leafprobe.io import encode_json, encode_point_cloud, read_point_cloud
+from leafprobe.artifacts import LeavesFile, jsonable, read_scan_record, write_leaves
+from leafprobe.io import encode_point_cloud, read_point_cloud
 from leafprobe.perception._features import compute_features
 from leafprobe.perception._instances import leaf_instances
 from leafprobe.perception._leafstem import (
@@ -238,16 +239,16 @@ def segment(scan: Scan, params: SegmentParams, *, progress: Callable[[int, int],
     tick(1, 3)
     voxel_mm = fs.get_metadata("voxel_mm")
     voxel_m = float(voxel_mm) * 1e-3 if voxel_mm else None
-    plant = scan.get_metadata("leafprobe", {}) or {}
+    plant = read_scan_record(scan).plant
     res = segment_points(cloud["points"], voxel_m=voxel_m, params=params, plant_axis_xy=None)
     tick(2, 3)
     md = {"params": params.model_dump(mode="json"), "source": f"{POINTCLOUD}/{f.filename}",
           "leaves": len(res.leaves), "warnings": res.warnings,
           "timings_s": {k: round(v, 3) for k, v in res.timings_s.items()}}
-    if plant.get("plant"):
-        md["plant"] = plant["plant"]
+    if plant is not None:
+        md["plant"] = plant.model_dump(exclude_none=True)
     with scan.write_fileset(LEAVES, metadata=md) as w:
-        w.write_raw(LEAVES_NAME, encode_json(res.leaves), "json")
+        write_leaves(w, LeavesFile(leaves=jsonable(res.leaves)))
         w.write_raw(SEGMENTED_NAME, encode_point_cloud(
             cloud["points"], cloud.get("normals"),
             {"label": res.label.astype(np.uint8), "instance": res.instance.astype(np.int32)}), "ply")

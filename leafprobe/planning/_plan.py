@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import io as _io
 import logging
-import math
 from typing import Any, Callable
 
 import numpy as np
 
 from leafprobe import io
 from leafprobe.config import PlanParams, RigConfig
-from leafprobe.errors import FilesetMissingError, InputDataError
+from leafprobe.artifacts import (PlanFile, Voxels, has_artifact, jsonable, read_leaf_records, read_scan_record,
+                                 read_voxels, write_plan)
+from leafprobe.errors import ArtifactError
 from leafprobe.planning._core import LeafGeometry, PlannerSettings, plan_leaves
 from leafprobe.planning._occupancy import Occupancy
 from leafprobe.store import GROUND_TRUTH, LEAVES, PLAN, POINTCLOUD, File, Fileset, Scan, stage
@@ -20,8 +21,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["plan", "read_leaves", "read_leaf_geometry", "read_occupancy", "PLAN_KEYS"]
 
-#: The keys of ``plan.json``, exactly.
-PLAN_KEYS = ("targets", "segments", "unreachable", "path_length_m", "estimated_seconds", "min_clearance_mm")
+#: The keys of ``plan.json``, exactly (the fields of :class:`~leafprobe.artifacts.PlanFile`).
+PLAN_KEYS = tuple(f.alias or name for name, f in PlanFile.model_fields.items())
 _DEFAULT_CENTER = (0.375, 0.35)
 
 
@@ -32,71 +33,43 @@ def _find(fs: Fileset, file_id: str, filename: str) -> File | None:
     return None
 
 
-def read_leaves(scan: Scan, fileset_id: str = LEAVES) -> tuple[list[int], np.ndarray, np.ndarray, list[dict]]:
-    """Leaves of a scan: ids, (N, 3) targets, (N, 3) normals, and entries that cannot be used.
+def read_leaves(scan: Scan, fileset_id: str = LEAVES) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """The leaves to plan for, from ``fileset_id/leaves.json`` (``leaves`` or ``ground_truth``).
 
-    The target is the leaf's ``surface_m`` (its upper surface) when ``leaves.json`` gives it,
-    else its ``centroid_m``.
-
-    Malformed entries (no id, centroid or normal, wrong lengths) are returned as unreachable
-    records with reason ``invalid_input``; a NaN normal is kept (the planner reports it).
+    Returns
+    -------
+    ids : list of int
+    aims : (K, 3) ndarray
+        Where to aim on each leaf (``surface_m`` when given, else ``centroid_m``), m, world frame.
+    normals : (K, 3) ndarray
+        Leaf normals, world frame (a zero or non-finite normal is reported by the planner).
 
     Raises
     ------
     FilesetMissingError
         The scan has no such fileset, or it holds no ``leaves.json``.
-    InputDataError
-        ``leaves.json`` is not a JSON list.
+    ArtifactError
+        ``leaves.json`` does not follow its schema.
     """
-    fs = scan.get_fileset(fileset_id)
-    f = _find(fs, "leaves", "leaves.json")
-    if f is None:
-        raise FilesetMissingError(f"fileset '{fileset_id}' of scan '{scan.id}' has no leaves.json; "
-                                  f"re-run `leafprobe segment {scan.path}`")
-    data = io.read_json(f)
-    if not isinstance(data, list):
-        raise InputDataError(f"{f.path} must hold a JSON list of leaves, got {type(data).__name__}")
-    ids, cs, ns, bad = [], [], [], []
-    for k, entry in enumerate(data):
-        lid = entry.get("id", k) if isinstance(entry, dict) else k
-        try:
-            c = np.asarray(entry.get("surface_m", entry["centroid_m"]), dtype=float).reshape(3)
-            raw = entry["normal"]
-            n = np.asarray([math.nan if v is None else v for v in raw], dtype=float).reshape(3)
-            lid = int(lid)
-        except (KeyError, TypeError, ValueError) as err:
-            bad.append({"leaf_id": lid if isinstance(lid, int) else k, "reason": "invalid_input",
-                        "message": f"leaf entry {k} of {f.path} is malformed ({err!r}); it needs id, "
-                        "centroid_m [x, y, z] and normal [x, y, z]"})
-            continue
-        ids.append(lid)
-        cs.append(c)
-        ns.append(n)
-    return ids, np.reshape(cs, (-1, 3)), np.reshape(ns, (-1, 3)), bad
+    leaves = read_leaf_records(scan, fileset_id)
+    ids = [leaf.id for leaf in leaves]
+    return ids, np.reshape([leaf.aim_m() for leaf in leaves], (-1, 3)).astype(float), \
+        np.reshape([leaf.normal for leaf in leaves], (-1, 3)).astype(float)
 
 
 def read_leaf_geometry(scan: Scan, fileset_id: str = LEAVES) -> dict[int, LeafGeometry]:
     """Per leaf id: its measurement locations and outline from ``leaves.json`` (where given and
-    well formed; a malformed entry is left out, the leaf is then measured at its target only)."""
-    data = io.read_json(_find(scan.get_fileset(fileset_id), "leaves", "leaves.json"))
+    finite; otherwise the leaf is measured at its target only)."""
     out: dict[int, LeafGeometry] = {}
-    for k, entry in enumerate(data if isinstance(data, list) else []):
-        if not isinstance(entry, dict):
-            continue
-        try:
-            lid = int(entry.get("id", k))
-            locs = entry.get("locations") or []
-            X = np.asarray([q["point_m"] for q in locs], dtype=float).reshape(-1, 3)
-            Nl = np.asarray([q["normal"] for q in locs], dtype=float).reshape(-1, 3)
-            outline = entry.get("outline_m")
-            ol = np.asarray(outline, dtype=float).reshape(-1, 3) if outline else None
-        except (KeyError, TypeError, ValueError) as err:
-            logger.warning("leaf entry %d of scan '%s': locations or outline malformed (%r); measuring at its target",
-                           k, scan.id, err)
-            continue
+    for leaf in read_leaf_records(scan, fileset_id):
+        locs = getattr(leaf, "locations", None) or []
+        outline = getattr(leaf, "outline_m", None)
+        X = np.asarray([q.point_m for q in locs], dtype=float).reshape(-1, 3)
+        Nl = np.asarray([q.normal for q in locs], dtype=float).reshape(-1, 3)
+        ol = np.asarray(outline, dtype=float).reshape(-1, 3) if outline else None
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Nl)) and (ol is None or np.all(np.isfinite(ol)))):
             continue
-        out[lid] = LeafGeometry(X if len(X) else None, Nl if len(Nl) else None, ol)
+        out[leaf.id] = LeafGeometry(X if len(X) else None, Nl if len(Nl) else None, ol)
     # the leaves' own points (segmented.ply: per-point instance = leaf id), for the target exemption
     seg = _find(scan.get_fileset(fileset_id), "segmented", "segmented.ply")
     if seg is not None:
@@ -130,16 +103,15 @@ def read_occupancy(scan: Scan, *, cell_m: float = 0.004) -> tuple[Occupancy | No
     """
     if scan.has_fileset(POINTCLOUD):
         fs = scan.get_fileset(POINTCLOUD)
-        vox = _find(fs, "voxels", "voxels.npz")
         ply = _find(fs, "PointCloud", "PointCloud.ply")
         cloud = io.read_point_cloud(ply)["points"] if ply is not None else None
-        if vox is not None:
+        if has_artifact(scan, Voxels):
             try:
-                with np.load(_io.BytesIO(vox.read_raw())) as z:
-                    occ = Occupancy.from_voxels(z["occupancy"], z["origin_m"], float(z["voxel_m"]), cell_m=cell_m)
+                vox = read_voxels(scan)
+                occ = Occupancy.from_voxels(vox.occupancy, np.asarray(vox.origin_m), vox.voxel_m, cell_m=cell_m)
                 return occ, "voxels", cloud if cloud is not None else occ.points
-            except (KeyError, ValueError, OSError) as err:
-                logger.warning("scan '%s': %s is unreadable (%s); using the point cloud", scan.id, vox.path, err)
+            except ArtifactError as err:
+                logger.warning("scan '%s': %s; using the point cloud", scan.id, err)
         if cloud is not None:
             return Occupancy.from_points(cloud, cell_m=cell_m), "pointcloud", cloud
     if scan.has_fileset(GROUND_TRUTH):
@@ -168,9 +140,8 @@ def _mesh_samples(data: bytes) -> np.ndarray:
 def _center(scan: Scan, params: PlanParams) -> tuple[float, float]:
     if params.keepout_center_m is not None:
         return tuple(params.keepout_center_m)
-    md = scan.get_metadata("leafprobe", {}) or {}
-    sp = md.get("scan_path") if isinstance(md, dict) else None
-    if isinstance(sp, dict) and sp.get("center_m") is not None:
+    sp = read_scan_record(scan).scan_path
+    if sp is not None and sp.get("center_m") is not None:
         return tuple(float(v) for v in sp["center_m"])
     return _DEFAULT_CENTER
 
@@ -244,8 +215,8 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     """
     report = progress or (lambda done, total: None)
     report(0, 3)
-    ids, cs, ns, bad = read_leaves(scan, leaves_from)
-    if not ids and not bad:
+    ids, cs, ns = read_leaves(scan, leaves_from)
+    if not ids:
         logger.warning("scan '%s': %s/leaves.json lists no leaves; the plan has no targets", scan.id, leaves_from)
     occ, source, cloud = read_occupancy(scan, cell_m=params.occupancy_cell_m)
     if occ is None:
@@ -260,15 +231,13 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     geometry = read_leaf_geometry(scan, leaves_from)
     result = plan_leaves(ids, cs, ns, settings=settings, workspace=rig_config.workspace.to_workspace(),
                          kinematics=kin, occupancy=occ, order=order, geometry=[geometry.get(i) for i in ids])
-    for b in bad:
-        logger.warning("%s", b["message"])
-    result["unreachable"] = bad + result["unreachable"]
     report(2, 3)
     meta = {"order": order, "occupancy_source": source, "leaves_from": leaves_from,
             "keepout_center_m": list(center), "params": params.model_dump(mode="json"),
             "frame": "positions: gimbal centres, world (CNC) frame, metres; angles: world pan/tilt, radians"}
+    doc = PlanFile.model_validate(jsonable(result))
     with scan.write_fileset(PLAN, metadata=meta) as w:
-        w.write_raw("plan", io.encode_json(result), "json")
+        write_plan(w, doc)
         if plot:
             from leafprobe.planning._plot import plot_plan
 
@@ -279,4 +248,4 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     report(3, 3)
     logger.info("scan '%s': %d targets, %d unreachable, %.2f m, %.0f s", scan.id, len(result["targets"]),
                 len(result["unreachable"]), result["path_length_m"], result["estimated_seconds"])
-    return result
+    return doc.model_dump(mode="json", by_alias=True)

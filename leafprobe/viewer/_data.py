@@ -20,8 +20,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from leafprobe.artifacts import (AnalysisFile, LeafAnalysis, read_analysis, read_journal, read_leaves, read_plan,
+                                 read_scan_record, read_trace_metadata, unfinished_leaves)
 from leafprobe.errors import InputDataError, LeafprobeError
-from leafprobe.io import read_journal_events, read_json, read_point_cloud, unfinished_leaves
+from leafprobe.io import read_point_cloud
 from leafprobe.store import (ANALYSIS, IMAGES, LEAVES, MEASUREMENTS, PLAN, POINTCLOUD, PRODUCED_BY, Database, File,
                              Scan, scan_summary)
 
@@ -81,24 +83,17 @@ class ScanView:
         return sorted(i for i, leaf in self.leaves.items() if leaf.traces)
 
 
-def _leaf_summaries(analysis: dict) -> dict[int, dict]:
-    """Per-leaf summaries of ``analysis.json``, keyed by leaf id."""
-    leaves = analysis.get("leaves", [])
-    if isinstance(leaves, dict):
-        leaves = [dict(v, leaf_id=k) if "leaf_id" not in v else v for k, v in leaves.items()]
-    return {int(entry["leaf_id"]): entry for entry in leaves if "leaf_id" in entry}
+def _leaf_summaries(analysis: AnalysisFile) -> dict[int, LeafAnalysis]:
+    """Per-leaf summaries of ``analysis.json``, keyed by (integer) leaf id."""
+    return {int(entry.leaf_id): entry for entry in analysis.leaves}
 
 
-def _value(entry: dict, key: str) -> tuple[float | None, float | None]:
-    """``(mean, spread)`` of a parameter in a leaf summary; accepts ``{key: {mean, std}}`` or
-    ``{key: number}`` under ``parameters`` or at the top level."""
-    for holder in (entry.get("parameters", {}), entry):
-        v = holder.get(key) if isinstance(holder, dict) else None
-        if isinstance(v, dict) and v.get("mean") is not None:
-            return float(v["mean"]), (float(v["std"]) if v.get("std") is not None else None)
-        if isinstance(v, (int, float)):
-            return float(v), None
-    return None, None
+def _value(entry: LeafAnalysis, key: str) -> tuple[float | None, float | None]:
+    """``(mean, spread)`` of a parameter in a leaf summary (None when not measured)."""
+    stats = entry.parameters.get(key)
+    if stats is None or stats.mean is None:
+        return None, None
+    return stats.mean, stats.std
 
 
 def checked_file(f: File) -> File:
@@ -147,16 +142,15 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
             view.instance = view.instance[keep]
 
     if scan.has_fileset(LEAVES):
-        for leaf in read_json(checked_file(scan.get_fileset(LEAVES).get_file("leaves"))):
-            lid = int(leaf["id"])
-            view.leaves[lid] = LeafView(lid, np.asarray(leaf["centroid_m"], float), np.asarray(leaf["normal"], float),
-                                        float(leaf.get("area_m2", 0.0)), flags=list(leaf.get("flags", [])))
+        for leaf in read_leaves(checked_file(scan.get_fileset(LEAVES).get_file("leaves"))).leaves:
+            view.leaves[leaf.id] = LeafView(leaf.id, np.asarray(leaf.centroid_m, float), np.asarray(leaf.normal, float),
+                                            leaf.area_m2, flags=list(leaf.flags))
     else:
         view.missing.append(f"leaves (run `leafprobe {PRODUCED_BY[LEAVES]}`)")
 
     if scan.has_fileset(ANALYSIS):
-        analysis = read_json(checked_file(scan.get_fileset(ANALYSIS).get_file("analysis")))
-        view.plant = analysis.get("plant", {})
+        analysis = read_analysis(checked_file(scan.get_fileset(ANALYSIS).get_file("analysis")))
+        view.plant = analysis.plant.model_dump()
         for lid, entry in _leaf_summaries(analysis).items():
             leaf = view.leaves.get(lid)
             if leaf is None:
@@ -167,7 +161,7 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                     leaf.values[key] = mean
                     if spread is not None:
                         leaf.spreads[key] = spread
-            leaf.flags += [f for f in entry.get("flags", []) if f not in leaf.flags]
+            leaf.flags += [f for f in entry.flags if f not in leaf.flags]
     else:
         view.missing.append(f"analysis (run `leafprobe {PRODUCED_BY[ANALYSIS]}`)")
 
@@ -182,18 +176,18 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                 if f.id.endswith("_photo"):
                     leaf.photo_jpeg = f.read_raw()
                 elif f.ext == "json":
+                    md = read_trace_metadata(f)
                     data = json.loads(f.read_raw())
-                    leaf.traces.append({"location": f.get_metadata("location"), **_trace_xy(data)})
-                    where = f.get_metadata("location_m")  # the spot on the leaf, as the probe recorded it
-                    if where is not None and len(where) == 3:
-                        leaf.locations_m.append([float(c) for c in where])
+                    leaf.traces.append({"location": md.location, **_trace_xy(data)})
+                    if md.location_m is not None:  # the spot on the leaf, as the probe recorded it
+                        leaf.locations_m.append(list(md.location_m))
             except (LeafprobeError, ValueError, KeyError) as err:
                 logger.warning("skipping unreadable measurement %s: %s", f.path, err)
     else:
         view.missing.append(f"measurements (run `leafprobe {PRODUCED_BY[MEASUREMENTS]}`)")
     for leaf in view.leaves.values():
         leaf.traces.sort(key=lambda t: (t["location"] is None, t["location"]))
-    base = (scan.get_metadata("leafprobe") or {}).get("scan_path", {}) or {}
+    base = read_scan_record(scan).scan_path or {}
     view.base_z_m = float(base.get("plant_base_z_m", view.base_z_m))
     _explain_unmeasured(scan, view)
     return view
@@ -205,13 +199,13 @@ def _explain_unmeasured(scan: Scan, view: ScanView) -> None:
     unreachable: dict[int, str] = {}
     planned: set[int] = set()
     if scan.has_fileset(PLAN):
-        doc = read_json(checked_file(scan.get_fileset(PLAN).get_file("plan")))
-        planned = {int(t["leaf_id"]) for t in doc.get("targets", [])}
-        for u in doc.get("unreachable", []):
-            reason = str(u.get("reason", "unreachable")).replace("_", " ")
-            unreachable[int(u["leaf_id"])] = f"unreachable ({reason}): {u.get('message', '')}".rstrip(": ")
+        doc = read_plan(checked_file(scan.get_fileset(PLAN).get_file("plan")))
+        planned = {t.leaf_id for t in doc.targets}
+        for u in doc.unreachable:
+            reason = u.reason.replace("_", " ")
+            unreachable[u.leaf_id] = f"unreachable ({reason}): {u.message}".rstrip(": ")
     try:
-        unfinished = set(unfinished_leaves(read_journal_events(scan)))
+        unfinished = set(unfinished_leaves(read_journal(scan)))
     except LeafprobeError as err:  # a damaged journal: the other reasons still hold
         logger.warning("viewer: %s", err)
         unfinished = set()
@@ -259,31 +253,26 @@ def load_db_summary(db: Database) -> tuple[list[dict[str, Any]], list[dict[str, 
             scan = db.get_scan(sid)
             summary = scan_summary(scan)
             row["stages"] = " ".join(summary["stages"])
-            md = scan.get_metadata("leafprobe") or {}
-            plant = md.get("plant") or {}
-            row["plant"] = f"{plant.get('kind', '')} (seed {plant['seed']})" if "seed" in plant else plant.get("kind", "")
+            md = read_scan_record(scan)
+            row["plant"] = f"{md.plant.kind} (seed {md.plant.seed})" if md.plant is not None else ""
             if scan.has_fileset(IMAGES):
                 stamp = (scan.path / IMAGES).stat().st_mtime
                 row["date"] = datetime.datetime.fromtimestamp(stamp, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M")
-            base_z = float((md.get("scan_path") or {}).get("plant_base_z_m", -0.315))
+            base_z = float((md.scan_path or {}).get("plant_base_z_m", -0.315))
             if scan.has_fileset(ANALYSIS):
-                analysis = read_json(checked_file(scan.get_fileset(ANALYSIS).get_file("analysis")))
-                p = analysis.get("plant", {})
-                dist = p.get("distribution") or {}
-                het = p.get("heterogeneity") or {}
-                row.update(indicator=str(p.get("indicator", "")).replace("_", " "), mean=_round(dist.get("mean"), 3),
-                           sd=_round(dist.get("std"), 3), leaves_measured=int(p.get("n_leaves") or 0),
-                           between_leaf_share_pct=_round(100 * het["between_leaf_fraction"], 0)
-                           if het.get("between_leaf_fraction") is not None else None,
-                           outliers=", ".join(str(o["leaf_id"]) for o in p.get("outliers", [])))
+                p = read_analysis(checked_file(scan.get_fileset(ANALYSIS).get_file("analysis"))).plant
+                share = p.heterogeneity.between_leaf_fraction
+                row.update(indicator=p.indicator.replace("_", " "), mean=_round(p.distribution.mean, 3),
+                           sd=_round(p.distribution.std, 3), leaves_measured=p.n_leaves,
+                           between_leaf_share_pct=_round(100 * share, 0) if share is not None else None,
+                           outliers=", ".join(str(o.leaf_id) for o in p.outliers))
                 heights = {}
                 if scan.has_fileset(LEAVES):
-                    heights = {int(leaf["id"]): (float(leaf["centroid_m"][2]) - base_z) * 1000
-                               for leaf in read_json(checked_file(scan.get_fileset(LEAVES).get_file("leaves")))}
-                for lm in p.get("leaf_means", []):
-                    lid = int(lm["leaf_id"])
-                    points.append({"scan": sid, "leaf_id": lid, "value": lm.get("mean"),
-                                   "height_mm": heights.get(lid)})
+                    heights = {leaf.id: (leaf.centroid_m[2] - base_z) * 1000
+                               for leaf in read_leaves(checked_file(scan.get_fileset(LEAVES).get_file("leaves"))).leaves}
+                for lm in p.leaf_means:
+                    lid = int(lm.leaf_id)
+                    points.append({"scan": sid, "leaf_id": lid, "value": lm.mean, "height_mm": heights.get(lid)})
         except (LeafprobeError, OSError, ValueError, KeyError, TypeError) as err:
             row["error"] = str(err).splitlines()[0] if str(err) else type(err).__name__
         rows.append(row)

@@ -19,7 +19,7 @@ from leafprobe.devices.ambit.sim import SimFluorometer
 from leafprobe.devices.factory import open_rig
 from leafprobe.errors import DeviceError, FilesetMissingError
 from leafprobe.fluorescence import load_protocol
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_plan
 from leafprobe.planning import plan
 from leafprobe.sim.twin import DigitalTwin
 from leafprobe.store import MEASUREMENTS, PLAN, open_scan
@@ -48,7 +48,7 @@ def scan(planned_scan, tmp_path):
 
 
 def _planned(scan):
-    return [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
+    return [t.leaf_id for t in read_plan(scan).targets]
 
 
 def test_location_offsets_lie_in_the_leaf_plane():

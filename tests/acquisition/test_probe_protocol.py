@@ -13,8 +13,8 @@ from leafprobe.config import Config
 from leafprobe.fluorescence import load_protocol
 from leafprobe.fluorescence._protocols import builtin_protocols
 from leafprobe.planning import plan
-from leafprobe.store import MEASUREMENTS, PLAN, open_scan
-from leafprobe.io import read_json
+from leafprobe.store import MEASUREMENTS, open_scan
+from leafprobe.artifacts import read_plan
 from leafprobe.testing import make_test_scan
 
 CONFIG_TOML = """
@@ -49,7 +49,7 @@ def _probe(planned, tmp_path, *args):
     db = tmp_path / "db"
     shutil.copytree(path.parent, db)
     scan = db / path.name
-    leaf = read_json(open_scan(scan).get_fileset(PLAN).get_file("plan"))["targets"][0]["leaf_id"]
+    leaf = read_plan(open_scan(scan)).targets[0].leaf_id
     result = runner.invoke(app, ["probe", str(scan), "--leaves", str(leaf), "--config", str(config), "--json", *args])
     return result, open_scan(scan), leaf
 

@@ -13,17 +13,18 @@ import pytest
 from typer.testing import CliRunner
 
 from leafprobe.acquisition import probe
-from leafprobe.acquisition._journal import JOURNAL_FILE_ID, Journal, read_events, unfinished_leaves
+from leafprobe.acquisition._journal import JOURNAL_FILE_ID, Journal, read_events
+from leafprobe.artifacts import read_journal, unfinished_leaves
 from leafprobe.cli import app
 from leafprobe.config import Config
 from leafprobe.devices.ambit.sim import SimFluorometer
 from leafprobe.devices.factory import open_rig
 from leafprobe.errors import DeviceError, InputDataError
 from leafprobe.fluorescence import analyze, load_protocol
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_analysis, read_plan, read_true_leaves
 from leafprobe.planning import plan
 from leafprobe.sim.twin import DigitalTwin
-from leafprobe.store import GROUND_TRUTH, MEASUREMENTS, PLAN, open_scan
+from leafprobe.store import MEASUREMENTS, PLAN, open_scan
 from leafprobe.testing import make_test_scan
 
 CFG = Config.model_validate({
@@ -54,7 +55,7 @@ def _rig(scan):
 
 
 def _rewrite_plan(scan, change) -> None:
-    doc = read_json(scan.get_fileset(PLAN).get_file("plan"))
+    doc = read_plan(scan).model_dump(by_alias=True)
     change(doc)
     md = scan.get_fileset(PLAN).get_metadata()
     with scan.write_fileset(PLAN, metadata=md) as w:
@@ -78,13 +79,13 @@ def _into_the_plant(doc):
 
 
 @pytest.mark.parametrize("fault, message", [
-    ("nan", r"waypoints of segment \d+ \(global to entry\) of leaf \d+ is not finite"),
+    ("nan", r"plan\.json does not follow 'leafprobe\.plan/1' \(segments\.\d+\.waypoints\.3\.1: Input should be a finite number\); re-run `leafprobe plan"),
     ("outside", r"waypoint \d+ of segment \d+ \(global to entry\) of leaf \d+ puts the CNC at .* outside the workspace"),
     ("plant", r"segment \d+ \(global to entry\) of leaf \d+ (passes \d+ mm from the plant|crosses the plant's keep-out)"),
     ("approach", r"segment \d+ \(approach to photo\) of leaf \d+ passes \d+ mm from the plant"),
 ])
 def test_a_bad_plan_is_refused_before_anything_moves(scan, fault, message):
-    truth = read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))
+    truth = read_true_leaves(scan).model_dump()["leaves"]
     _TRUTH.update({int(leaf["id"]): leaf["centroid_m"] for leaf in truth})
 
     def change(doc):
@@ -121,7 +122,7 @@ def test_a_crafted_index_cannot_make_probe_delete_outside_the_scan(scan, tmp_pat
     """Today: the probe replaces leaf<ID>_photo and unlinks the file its old entry names."""
     victim = tmp_path / "victim.txt"
     victim.write_text("precious")
-    leaf = read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"][0]["leaf_id"]
+    leaf = read_plan(scan).targets[0].leaf_id
     index = json.loads((scan.path / "files.json").read_text())
     index["filesets"].append({"id": MEASUREMENTS, "files": [{"id": f"leaf{leaf}_photo", "file": str(victim)}]})
     (scan.path / "files.json").write_text(json.dumps(index))
@@ -153,9 +154,9 @@ def test_journal_is_append_only_and_analyze_flags_unfinished_leaves(scan):
         with pytest.raises(DeviceError):
             probe(scan, rig, kinematics=CFG.rig.kinematics.to_kinematics(), protocol=load_protocol("stress"),
                   locations=2, settle_s=0.0, clock=rig.clock)
-    targets = [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
+    targets = [t.leaf_id for t in read_plan(scan).targets]
     events = read_events(scan)
-    assert unfinished_leaves(events) == [targets[1]]
+    assert unfinished_leaves(read_journal(scan)) == [targets[1]]
     path = scan.path / MEASUREMENTS / f"{JOURNAL_FILE_ID}.jsonl"
     before, inode = path.read_bytes(), path.stat().st_ino
     # a torn last line (a crash in the middle of an append) is ignored, then cut off by the next writer
@@ -170,7 +171,7 @@ def test_journal_is_append_only_and_analyze_flags_unfinished_leaves(scan):
     assert read_events(scan)[-1]["session"] == "next"
     # analyze flags the interrupted leaf
     summary = analyze(scan)
-    doc = read_json(open_scan(scan.path).get_fileset("analysis").get_file("analysis"))
+    doc = read_analysis(open_scan(scan.path)).model_dump(by_alias=True)
     flags = {lf["leaf_id"]: lf for lf in doc["leaves"]}
     assert flags[targets[1]]["flags"].get("probe_unfinished") == 1 and not flags[targets[1]]["probe_finished"]
     assert "probe_unfinished" not in flags[targets[0]]["flags"] and flags[targets[0]]["probe_finished"]

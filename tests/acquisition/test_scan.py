@@ -15,7 +15,8 @@ from leafprobe.devices.camera.sim import SimCamera
 from leafprobe.devices.factory import open_rig
 from leafprobe.errors import DeviceError, WorkspaceLimitError
 from leafprobe.geometry import CameraPose
-from leafprobe.io import read_image, read_json
+from leafprobe.artifacts import read_scan_record, read_true_cameras, read_true_leaves
+from leafprobe.io import read_image
 from leafprobe.sim.render import decode_leaf_id_png
 from leafprobe.sim.twin import DigitalTwin
 from leafprobe.store import GROUND_TRUTH, IMAGES, open_scan
@@ -70,7 +71,7 @@ def test_run_scan_writes_images_and_ground_truth(tmp_path, small_twin):
     assert images.list_files() == [f"{i:05d}_rgb" for i in range(6)]
     assert images.get_metadata("workspace") == carving_workspace(path)
     gt = scan.get_fileset(GROUND_TRUTH)
-    cams = read_json(gt.get_file("cameras"))
+    cams = read_true_cameras(scan).cameras
     kin = small_twin.kinematics
     for f in images.get_files():
         img = read_image(f)
@@ -80,7 +81,7 @@ def test_run_scan_writes_images_and_ground_truth(tmp_path, small_twin):
         x, y, z, pan, tilt = md["approximate_pose"]
         # the approximate pose (mm, device degrees) gives back the exact camera pose
         pose = kin.camera_pose(np.array([x, y, z]) / 1000, np.radians(pan), np.radians(tilt))
-        exact = CameraPose.from_romi(cams["cameras"][f.id]["rotmat"], cams["cameras"][f.id]["tvec"])
+        exact = CameraPose.from_romi(cams[f.id].rotmat, cams[f.id].tvec)
         np.testing.assert_allclose(pose.rotation, exact.rotation, atol=1e-9)
         np.testing.assert_allclose(pose.translation, exact.translation, atol=1e-9)
         # the camera looks at the aim point
@@ -89,20 +90,20 @@ def test_run_scan_writes_images_and_ground_truth(tmp_path, small_twin):
         assert fwd @ pose.forward > 0.9999
         ids = decode_leaf_id_png(gt.get_file(f"{f.id[:5]}_leafid").read_raw())
         assert ids.shape == img.shape[:2] and ids.max() >= 0
-    leaves = read_json(gt.get_file("leaves"))
-    assert isinstance(leaves, list) and len(leaves) == len(small_twin.plant.leaves)
-    assert set(leaves[0]) >= {"id", "centroid_m", "normal", "area_m2", "physiology"}
+    leaves = read_true_leaves(scan).leaves
+    assert len(leaves) == len(small_twin.plant.leaves)
+    assert leaves[0].physiology["state"] == small_twin.plant.leaves[0].physiology["state"]
     ply = PlyData.read(str(gt.get_file("mesh").path))
     assert "units mm" in ply.comments
     assert ply["face"]["leaf_id"].min() == -1 and ply["face"]["leaf_id"].max() == len(leaves) - 1
     v = np.column_stack([ply["vertex"][k] for k in "xyz"])
     np.testing.assert_allclose(v / 1000, small_twin.plant.mesh.vertices, atol=1e-5)
-    md = scan.get_metadata("leafprobe")
-    assert md["plant"]["kind"] == "chenopodium" and md["views"] == 6
-    assert md["intrinsics"]["width"] == small_twin.intrinsics.width
-    assert md["scan_path"]["rings"][0]["views"] == 3
-    assert md["rig"]["cnc"]["backend"] == "sim"
-    json.dumps(md)
+    md = read_scan_record(scan)
+    assert md.plant.kind == "chenopodium" and md.views == 6
+    assert md.intrinsics.width == small_twin.intrinsics.width
+    assert md.scan_path["rings"][0]["views"] == 3
+    assert md.rig["cnc"]["backend"] == "sim"
+    json.dumps(scan.get_metadata("leafprobe"))  # plain JSON on disk
 
 
 class FailingCamera(SimCamera):

@@ -13,11 +13,11 @@ from leafprobe.acquisition import run_probe
 from leafprobe.acquisition._journal import Journal
 from leafprobe.acquisition._stereo import surface_along_axis
 from leafprobe.config import Config
-from leafprobe.io import read_json
+from leafprobe.artifacts import read_plan
 from leafprobe.planning import plan
 from leafprobe.planning._poses import facing_angles
 from leafprobe.sim.twin import DigitalTwin
-from leafprobe.store import MEASUREMENTS, PLAN, open_scan
+from leafprobe.store import MEASUREMENTS, open_scan
 from leafprobe.testing import make_test_scan
 
 INTR = {"width": 820, "height": 616, "fx": 650.0, "fy": 650.0, "cx": 409.75, "cy": 307.75}
@@ -83,7 +83,7 @@ def _traces(scan):
 @pytest.mark.slow
 def test_moved_leaves_are_measured_on_the_leaf_or_skipped_with_a_flag(segmented_scan, tmp_path):
     scan = _copy(segmented_scan, tmp_path)
-    planned = [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
+    planned = [t.leaf_id for t in read_plan(scan).targets]
     cfg = Config.model_validate({"rig": {"intrinsics": INTR}, "probe": {
         "settle_s": 0, "locations": 3, "sim_leaf_shift_m": 0.01, "sim_leaf_angle_deg": 10.0, "sim_movement_seed": 2}})
     result = run_probe(scan.path, cfg)
@@ -105,7 +105,7 @@ def test_moved_leaves_are_measured_on_the_leaf_or_skipped_with_a_flag(segmented_
 
 def test_a_correction_beyond_the_limit_skips_the_leaf_and_never_approaches(segmented_scan, tmp_path):
     scan = _copy(segmented_scan, tmp_path)
-    planned = [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
+    planned = [t.leaf_id for t in read_plan(scan).targets]
     cfg = Config.model_validate({"rig": {"intrinsics": INTR}, "probe": {
         "settle_s": 0, "locations": 1, "max_correction_m": 0.001,
         "sim_leaf_shift_m": 0.01, "sim_leaf_angle_deg": 0.0, "sim_movement_seed": 5}})

@@ -8,7 +8,8 @@ import shutil
 from typer.testing import CliRunner
 
 from leafprobe.cli import app
-from leafprobe.io import read_json, read_point_cloud
+from leafprobe.artifacts import read_leaves
+from leafprobe.io import read_point_cloud
 from leafprobe.store import open_scan
 
 EVAL_KEYS = ["leaves_true", "leaves_found", "matched", "precision", "recall", "f1",
@@ -27,7 +28,7 @@ def test_segment_then_evaluate(sim_reconstructed_scan, tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout.strip().splitlines()[-1])
     scan = open_scan(path)
-    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(scan).leaves
     assert out["leaves"] == len(leaves) >= 8
     seg = read_point_cloud(scan.get_fileset("leaves").get_file("segmented"))
     assert len(seg["label"]) == out["points"]

@@ -9,6 +9,7 @@ import shutil
 import pytest
 from typer.testing import CliRunner
 
+from leafprobe.artifacts import LeavesFile, read_leaves, write_leaves
 from leafprobe.cli import app
 from leafprobe.config import Config
 from leafprobe.pipeline import run, stage_status
@@ -62,12 +63,12 @@ def test_an_output_rewritten_by_a_stand_alone_command_is_stale(small_scan, tmp_p
     cfg = Config()
     r = CliRunner().invoke(app, ["segment", str(path)])
     assert r.exit_code == 0, r.output
-    leaves = json.loads(open_scan(path).get_fileset("leaves").get_file("leaves").read_raw())
+    leaves = read_leaves(open_scan(path))
     # the stand-alone command wrote the same leaves: the plan made from them is still up to date
     assert stage_status(open_scan(path), "plan", cfg) == "up to date"
     scan = open_scan(path)
     with scan.write_fileset("leaves") as w:  # another program rewrites the leaves
-        w.write_raw("leaves", json.dumps(leaves[:1]).encode(), "json")
+        write_leaves(w, LeavesFile(leaves=leaves.leaves[:1]))
     assert stage_status(open_scan(path), "segment", cfg) == "stale"
     assert stage_status(open_scan(path), "plan", cfg) == "stale"
 

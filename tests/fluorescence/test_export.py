@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
 from leafprobe.cli import app
 from leafprobe.config import AnalyzeParams
 from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
@@ -42,8 +43,8 @@ def _scan(path, protocols):
                            "step": "trace", "attempt": 1, "location": k, "file": fid})
     scan.append_file(MEASUREMENTS, "journal", "".join(json.dumps(e) + "\n" for e in events).encode(), "jsonl")
     with scan.write_fileset(LEAVES) as w:
-        w.write_raw("leaves", json.dumps([{"id": i, "centroid_m": c, "normal": [0, 0, 1]}
-                                          for i, c in CENTROIDS.items()]).encode(), "json")
+        write_leaves(w, LeavesFile(leaves=[Leaf(id=i, centroid_m=c, normal=[0, 0, 1], area_m2=1e-3)
+                                           for i, c in CENTROIDS.items()]))
     analyze(scan, AnalyzeParams())
     return scan
 

@@ -6,13 +6,17 @@ import json
 
 import pytest
 
+from leafprobe.artifacts import JournalEvent, journal_line, read_analysis
 from leafprobe.config import AnalyzeParams
 from leafprobe.errors import FilesetMissingError
 from leafprobe.fluorescence import analyze
-from leafprobe.store import ANALYSIS, MEASUREMENTS, open_scan
+from leafprobe.store import MEASUREMENTS, open_scan
 
 LOCS = [(0.0, 0.0), (0.5, 0.5), (-0.5, 0.5), (-0.5, -0.5), (0.5, -0.5)]
 
+
+#: A complete journal line: leaf 0's visit is done.
+_DONE = journal_line(JournalEvent(time="2026-12-17T00:00:00.000+00:00", session="s", leaf_id=0, step="done", attempt=1))
 
 def _add(scan, leaf_id, k, trace, loc):
     md = {"leaf_id": leaf_id, "location": list(loc), "protocol": trace.protocol,
@@ -37,14 +41,14 @@ def measured_scan(tmp_path_factory, paper_experiment):
     scan.append_file(MEASUREMENTS, "leaf3_loc5", json.dumps(bad).encode(), "json",
                      metadata={"leaf_id": 3, "location": [0, 0]})
     scan.append_file(MEASUREMENTS, "leaf0_photo", b"\xff\xd8", "jpg")
-    scan.append_file(MEASUREMENTS, "journal", b'{"step": "done", "leaf_id": 0, "attempt": 1}\n', "jsonl")
+    scan.append_file(MEASUREMENTS, "journal", _DONE, "jsonl")
     return scan
 
 
 def test_analyze_writes_per_measurement_leaf_and_plant(measured_scan):
     summary = analyze(measured_scan, AnalyzeParams())
     assert summary["measurements"] == 21 and summary["failed"] == 1
-    doc = json.loads(measured_scan.get_fileset(ANALYSIS).get_file("analysis").read_raw())
+    doc = read_analysis(measured_scan).model_dump(by_alias=True)
     assert doc["schema"] == "leafprobe.analysis/1"
     assert len(doc["measurements"]) == 21
     failed = [m for m in doc["measurements"] if m["error"]]
@@ -70,7 +74,7 @@ def test_analyze_needs_measurements(tmp_path):
     scan = open_scan(tmp_path / "db" / "empty", create=True)
     with pytest.raises(FilesetMissingError, match="run `leafprobe probe"):
         analyze(scan)
-    scan.append_file(MEASUREMENTS, "journal", b'{"step": "done", "leaf_id": 0, "attempt": 1}\n', "jsonl")
+    scan.append_file(MEASUREMENTS, "journal", _DONE, "jsonl")
     with pytest.raises(FilesetMissingError, match="holds no trace file"):
         analyze(scan)
 

@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from leafprobe.geometry import CameraIntrinsics, CameraPose
-from leafprobe.io import read_json, read_mask
+from leafprobe.artifacts import read_cameras
+from leafprobe.io import read_mask
 from leafprobe.perception._fit import BAD_VIEW, fit_score
 from leafprobe.perception._reconstruct import cameras_from_json
 from leafprobe.store import open_scan
@@ -55,7 +56,7 @@ def test_twin_fits_and_a_turned_view_is_named(sim_reconstructed_scan):
     from leafprobe.io import decode_point_cloud
 
     scan = open_scan(sim_reconstructed_scan)
-    cams = read_json(scan.get_fileset("cameras").get_file("cameras"))
+    cams = read_cameras(scan).model_dump(by_alias=True)
     assert cams["fit"]["score"] >= 0.9 and cams["fit"]["bad_views"] == []
     assert scan.get_fileset("cameras").get_metadata("fit")["score"] == cams["fit"]["score"]
     assert set(cams["fit"]["views"]) == set(cams["images"])

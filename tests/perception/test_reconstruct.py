@@ -14,7 +14,8 @@ import pytest
 from leafprobe.config import ReconstructParams
 from leafprobe.errors import ConfigError, InputDataError
 from leafprobe.geometry import CameraIntrinsics
-from leafprobe.io import decode_point_cloud, encode_jpeg, read_json, read_mask
+from leafprobe.artifacts import read_cameras, read_voxels
+from leafprobe.io import decode_point_cloud, encode_jpeg, read_mask
 from leafprobe.perception import reconstruct, robot_cameras
 from leafprobe.perception._pointcloud import cloud_surface_distances, sample_surface
 from leafprobe.perception._reconstruct import CAMERAS_NAME, cameras_from_json
@@ -98,12 +99,12 @@ def test_simulated_scan_accuracy_and_outputs(sim_reconstructed_scan):
     assert len(cloud["points"]) > 5000
     np.testing.assert_allclose(np.linalg.norm(cloud["normals"], axis=1), 1.0, atol=1e-4)
 
-    vox = np.load(io.BytesIO(scan.get_fileset("pointcloud").get_file("voxels").read_raw()))
-    assert vox["occupancy"].dtype == bool and vox["occupancy"].ndim == 3
-    assert float(vox["voxel_m"]) == pytest.approx(0.001)
-    assert vox["origin_m"].shape == (3,)
+    vox = read_voxels(scan)
+    assert vox.occupancy.dtype == bool and vox.occupancy.ndim == 3
+    assert vox.voxel_m == pytest.approx(0.001)
+    assert len(vox.origin_m) == 3
 
-    cams = read_json(scan.get_fileset("cameras").get_file("cameras"))
+    cams = read_cameras(scan).model_dump(by_alias=True)
     rec = cams["images"][images[0]]
     assert rec["camera_model"]["model"] == "OPENCV" and len(rec["rotmat"]) == 3 and len(rec["tvec"]) == 3
     assert rec["excluded"] is False
@@ -143,7 +144,7 @@ def test_real_scan_cloud_is_the_plant(shared_data, tmp_path, name, cameras, para
     cloud = decode_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud").read_raw())["points"]
     _save_picture(cloud, ARTIFACTS / f"reconstruct_{name}.png", name)
     ids = scan.get_fileset("images").list_files()
-    poses, intr, excluded, _ = cameras_from_json(read_json(scan.get_fileset("cameras").get_file("cameras")), ids)
+    poses, intr, excluded, _ = cameras_from_json(read_cameras(scan), ids)
     masks_fs = scan.get_fileset("masks")
     use = [i for i in range(len(ids)) if not excluded[i]][::2]
     masks = [read_mask(masks_fs.get_file(ids[i])) for i in use]
@@ -300,7 +301,7 @@ def test_cli_reconstructs_romi_virtual_plant_from_its_image_cameras(shared_data,
     for axis, name in enumerate("xyz"):
         assert bb[name][0] - 1 <= cloud[:, axis].min() and cloud[:, axis].max() <= bb[name][1] + 1
     md = json.loads((path / "metadata" / "images" / "00003_rgb.json").read_text())["camera"]
-    cams = read_json(scan.get_fileset("cameras").get_file("cameras"))
+    cams = read_cameras(scan).model_dump(by_alias=True)
     np.testing.assert_allclose(cams["images"]["00003_rgb"]["tvec"], md["tvec"], atol=1e-9)
 
 

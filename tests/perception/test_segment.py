@@ -12,7 +12,8 @@ import pytest
 
 from leafprobe.config import ReconstructParams, SegmentParams
 from leafprobe.errors import FilesetMissingError, InputDataError
-from leafprobe.io import encode_point_cloud, read_json, read_point_cloud
+from leafprobe.artifacts import read_leaves
+from leafprobe.io import encode_point_cloud, read_point_cloud
 from leafprobe.perception._evaluate import match_leaves
 from leafprobe.perception._segment import segment, segment_points
 from leafprobe.store import open_scan
@@ -83,7 +84,7 @@ def test_runner_writes_leaves_json_and_labelled_ply(tmp_path):
     summary = segment(scan, SegmentParams(), progress=lambda d, t: ticks.append((d, t)))
     assert ticks[-1] == (3, 3)
     assert summary["leaves"] == 3 and summary["points"] == len(p)
-    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(scan).model_dump()["leaves"]
     assert isinstance(leaves, list) and [leaf["id"] for leaf in leaves] == [0, 1, 2]
     for leaf in leaves:
         assert {"id", "centroid_m", "normal", "area_m2", "points", "flatness", "flags"} <= set(leaf)
@@ -101,7 +102,7 @@ def test_runner_stem_only_and_missing_cloud(tmp_path):
     scan = _cloud_scan(tmp_path, rod)
     summary = segment(scan, SegmentParams())
     assert summary["leaves"] == 0 and summary["warnings"]
-    assert read_json(scan.get_fileset("leaves").get_file("leaves")) == []
+    assert read_leaves(scan).model_dump()["leaves"] == []
     empty = open_scan(tmp_path / "db" / "e", create=True)
     with pytest.raises(FilesetMissingError, match="reconstruct"):
         segment(empty, SegmentParams())
@@ -110,7 +111,7 @@ def test_runner_stem_only_and_missing_cloud(tmp_path):
 def save_segmentation_picture(scan, out: Path, title: str) -> None:
     """Three orthographic views, points coloured by leaf, centroids and normals (15 mm arrows)."""
     seg = read_point_cloud(scan.get_fileset("leaves").get_file("segmented"))
-    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(scan).model_dump()["leaves"]
     save_points_picture(seg["points"], seg["instance"], leaves, out, title)
 
 
@@ -176,7 +177,7 @@ def test_small_twin_scan_of_each_new_kind(tmp_path, kind, min_area_cm2):
     assert r["leaves_true"] >= 2, r
     assert r["f1"] >= 0.8, r
     assert r["centroid_error_mm_median"] <= 3.0 and r["normal_error_deg_median"] <= 10.0, r
-    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(scan).model_dump()["leaves"]
     assert summary["leaves"] == len(leaves)
     for leaf in leaves:
         assert set(leaf["flags"]) <= {"too_small", "too_curled", "carved_thick", "unresolved", "no_margin"}
@@ -246,7 +247,7 @@ def test_real_chenopodium_leaves_and_picture(shared_data, tmp_path):
         fs.write_raw(CAMERAS_NAME, (DATA / "chenopodium_cameras.json").read_bytes(), "json")
     reconstruct(scan, ReconstructParams(image_scale=0.5), poses="cameras")
     summary = segment(scan, SegmentParams())
-    leaves = read_json(scan.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(scan).model_dump()["leaves"]
     lines = [f"{leaf['id']}: centroid {np.round(np.array(leaf['centroid_m']) * 1000, 1).tolist()} mm, "
              f"normal {np.round(leaf['normal'], 2).tolist()}, {leaf['area_m2'] * 1e4:.1f} cm2, {leaf['flags']}"
              for leaf in leaves]

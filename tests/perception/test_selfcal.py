@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import io
-import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from leafprobe.artifacts import read_cameras
 from leafprobe.config import RigConfig, ReconstructParams, load_config
 from leafprobe.io import decode_point_cloud
 from leafprobe.perception import reconstruct
@@ -108,5 +108,5 @@ def test_perturbed_real_rig_self_calibrates(shared_data, tmp_path):
     near = cKDTree(ref).query(cloud)[0] <= 2e-3
     assert near.mean() >= 0.8, near.mean()
     assert len(cloud) >= 0.6 * len(ref), (len(cloud), len(ref))
-    stored = json.loads(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME).read_raw())
-    assert stored["source"] == "robot_selfcal" and stored["self_calibration"]["pan_zero_deg"] == sc["pan_zero_deg"]
+    stored = read_cameras(scan)
+    assert stored.source == "robot_selfcal" and stored.self_calibration["pan_zero_deg"] == sc["pan_zero_deg"]

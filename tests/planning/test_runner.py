@@ -9,9 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from leafprobe import io
+from leafprobe.artifacts import Leaf, LeavesFile, Voxels, write_leaves, write_voxels
 from leafprobe.cli import app
 from leafprobe.config import Config, PlanParams
-from leafprobe.errors import FilesetMissingError
+from leafprobe.errors import ArtifactError, FilesetMissingError
 from leafprobe.planning import plan
 from leafprobe.planning._plan import PLAN_KEYS, read_occupancy
 from leafprobe.store import LEAVES, PLAN, POINTCLOUD, open_scan
@@ -20,10 +21,9 @@ from leafprobe.store import LEAVES, PLAN, POINTCLOUD, open_scan
 def _scan(tmp_path, make_twin, *, voxels=True, leaves=None, cloud=True):
     plant, _, pts = make_twin("pilea", 0, 9)
     scan = open_scan(tmp_path / "db" / "pilea-0", create=True)
-    entries = leaves if leaves is not None else [l.to_json() | {"points": 100, "flatness": 0.9, "flags": []}
-                                                 for l in plant.leaves]
+    entries = leaves if leaves is not None else [_leaf(l, points=100, flatness=0.9) for l in plant.leaves]
     with scan.write_fileset(LEAVES) as w:
-        w.write_raw("leaves", io.encode_json(entries), "json")
+        write_leaves(w, LeavesFile(leaves=entries))
     if cloud:
         with scan.write_fileset(POINTCLOUD) as w:
             w.write_raw("PointCloud", io.encode_point_cloud(pts), "ply")
@@ -33,12 +33,14 @@ def _scan(tmp_path, make_twin, *, voxels=True, leaves=None, cloud=True):
                 idx = np.floor((pts - origin) / vox + 0.5).astype(int)
                 occ = np.zeros(idx.max(axis=0) + 1, dtype=bool)
                 occ[tuple(idx.T)] = True
-                import io as _io
-
-                buf = _io.BytesIO()
-                np.savez_compressed(buf, occupancy=occ, origin_m=origin, voxel_m=np.float64(vox))
-                w.write_raw("voxels", buf.getvalue(), "npz")
+                write_voxels(w, Voxels(occupancy=occ, origin_m=origin.tolist(), voxel_m=vox))
     return scan, plant
+
+
+def _leaf(truth, **fields) -> Leaf:
+    """A ``leaves.json`` record at a true leaf of the twin."""
+    return Leaf(id=truth.id, centroid_m=list(truth.centroid_m), normal=list(truth.normal), area_m2=truth.area_m2,
+                **fields)
 
 
 def test_runner_writes_plan_json_and_png(tmp_path, make_twin):
@@ -77,23 +79,34 @@ def test_occupancy_sources(tmp_path, make_twin):
 def test_bad_input_still_writes_a_plan(tmp_path, make_twin, caplog):
     plant, _, _ = make_twin("pilea", 0, 9)
     top = max(plant.leaves, key=lambda l: l.centroid_m[2])  # the top leaf is free above
-    leaves = [top.to_json(),
-              {"id": 7, "centroid_m": [0.375, 0.35, -0.5], "normal": [0, 0, 1]},
-              {"id": 8, "centroid_m": [0.40, 0.36, -0.2], "normal": [None, 0, 1]},
-              {"id": 9, "normal": [0, 0, 1]}]
+    leaves = [_leaf(top),
+              Leaf(id=7, centroid_m=[0.375, 0.35, -0.5], normal=[0, 0, 1], area_m2=1e-3),
+              Leaf(id=8, centroid_m=[0.40, 0.36, -0.2], normal=[0, 0, 0], area_m2=1e-3)]
     scan, _ = _scan(tmp_path, make_twin, leaves=leaves)
     cfg = Config()
     result = plan(scan, cfg.plan, cfg.rig)
     reasons = {u["leaf_id"]: u["reason"] for u in result["unreachable"]}
-    assert reasons == {7: "below_plant", 8: "invalid_normal", 9: "invalid_input"}
+    assert reasons == {7: "below_plant", 8: "invalid_normal"}
     assert [t["leaf_id"] for t in result["targets"]] == [top.id]
-    assert "centroid_m" in caplog.text
+    assert "below the plant base" in caplog.text and "is NaN, infinite or zero" in caplog.text
     # no leaves at all: an empty plan, with a warning
     scan2, _ = _scan(tmp_path / "e", make_twin, leaves=[])
     empty = plan(scan2, cfg.plan, cfg.rig)
     assert empty["targets"] == [] and empty["segments"] == []
     assert "lists no leaves" in caplog.text
     assert scan2.has_fileset(PLAN)
+
+
+def test_a_malformed_leaves_json_is_refused_in_one_line(tmp_path, make_twin):
+    scan, _ = _scan(tmp_path, make_twin, leaves=[])
+    with scan.write_fileset(LEAVES) as w:  # a leaf without its centroid
+        w.write_raw("leaves", json.dumps([{"id": 9, "normal": [0, 0, 1], "area_m2": 1e-3}]).encode(), "json")
+    with pytest.raises(ArtifactError) as err:
+        plan(scan, PlanParams(), Config().rig)
+    message = str(err.value)
+    assert "\n" not in message and "leaves.json" in message and "leaves.0.centroid_m" in message
+    assert "leafprobe segment" in message
+    assert not scan.has_fileset(PLAN)
 
 
 def test_missing_leaves_names_the_command(tmp_path):

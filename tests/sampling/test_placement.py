@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
 from leafprobe.cli import app
 from leafprobe.config import AnalyzeParams
 from leafprobe.errors import InputDataError
@@ -96,8 +97,8 @@ def _analysed_scan(path):
             scan.append_file(MEASUREMENTS, f"leaf{leaf_id}_loc{k}", tr.to_json().encode(), "json", {
                 "leaf_id": leaf_id, "location": k, "offset_m": [0.002 * k, 0.0, 0.0], "protocol": "stress"})
     with scan.write_fileset(LEAVES) as w:
-        w.write_raw("leaves", json.dumps([{"id": i, "centroid_m": c, "normal": [0, 0, 1]}
-                                          for i, c in centroids.items()]).encode(), "json")
+        write_leaves(w, LeavesFile(leaves=[Leaf(id=i, centroid_m=c, normal=[0, 0, 1], area_m2=1e-3)
+                                           for i, c in centroids.items()]))
     analyze(scan, AnalyzeParams())
     return scan
 

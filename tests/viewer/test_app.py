@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
 from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
-from leafprobe.io import encode_jpeg, encode_json, encode_point_cloud
+from leafprobe.io import encode_jpeg, encode_point_cloud
 from leafprobe.sim.physiology import sample_leaf_physiology
 from leafprobe.store import LEAVES, MEASUREMENTS, POINTCLOUD, Database, open_scan
 from leafprobe.viewer import create_app, load_scan_view
@@ -30,8 +31,8 @@ def _make_scan(tmp_path):
     with scan.write_fileset(POINTCLOUD) as w:
         w.write_raw("PointCloud", encode_point_cloud(points), "ply")
     with scan.write_fileset(LEAVES) as w:
-        w.write_raw("leaves", encode_json([{"id": lid, "centroid_m": c.tolist(), "normal": [0, 0, 1],
-                                            "area_m2": 0.0012} for lid, c in centres.items()]), "json")
+        write_leaves(w, LeavesFile(leaves=[Leaf(id=lid, centroid_m=c.tolist(), normal=[0, 0, 1], area_m2=0.0012)
+                                           for lid, c in centres.items()]))
         w.write_raw("segmented", encode_point_cloud(points, properties={
             "label": (instance >= 0).astype(np.uint8), "instance": instance.astype(np.int32)}), "ply")
     protocol = load_protocol("stress")
