@@ -475,6 +475,21 @@ class ProbeParams(_Model):
     sim_leaf_shift_m: float = Field(0.0, ge=0, le=0.03, description="twin only: leaves move by up to this between scan and probe")
     sim_leaf_angle_deg: float = Field(0.0, ge=0, le=30, description="twin only: and turn by up to this")
     sim_movement_seed: int = Field(0, ge=0, description="twin only: seed of the leaf movement")
+    policy: Literal["fixed", "adaptive"] = Field(
+        "fixed", description="fixed: every planned location of every leaf in plan order; adaptive: after each "
+        "measurement the sampling policy picks the next leaf and location, or stops")
+    target: Literal["spread", "ranking"] = Field(
+        "spread", description="adaptive: what to learn, the plant's between-leaf spread or the ranking of its leaves")
+    precision: float = Field(0.0, ge=0, description="adaptive: stop once the target's uncertainty is at most this "
+                             "(spread: standard error in indicator units; ranking: expected fraction of leaf pairs "
+                             "in the wrong order); 0 = measure until the budget or the candidates run out")
+    budget_s: float = Field(0.0, ge=0, description="adaptive: sensor + travel time the plant may take, s; 0 = no limit")
+    indicator: str = Field("stress_ratio", min_length=1,
+                           description="adaptive: the trace parameter the policy models (analyze_trace's names)")
+    prior_mean: float = Field(0.48, description="adaptive: expected plant mean of the indicator (defaults: the stress ratio on 20 twin plants)")
+    prior_between_sd: float = Field(0.12, gt=0, description="adaptive: expected between-leaf sd of the indicator")
+    prior_within_sd: float = Field(0.01, gt=0, description="adaptive: expected location-to-location sd on a leaf")
+    leaf_switch_s: float = Field(10.0, ge=0, description="adaptive: time to change leaf (retreat, approach, photos), s")
 
 
 class AnalyzeParams(_Model):

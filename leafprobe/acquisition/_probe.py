@@ -72,11 +72,12 @@ from leafprobe.errors import InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
 from leafprobe.io import read_json
 from leafprobe.locks import rig_lock
+from leafprobe.sampling import Prior
 from leafprobe.store import MEASUREMENTS, PLAN, Scan, open_scan, stage
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["probe", "run_probe", "location_offsets", "ProbeResult"]
+__all__ = ["probe", "run_probe", "location_offsets", "ProbeResult", "AdaptivePolicy"]
 
 #: Distance (metres) under which the robot counts as being at a segment's start.
 AT_START_TOL_M = 1e-3
@@ -96,9 +97,15 @@ class ProbeResult:
     traces: int
     photos: int
     seconds: float
+    policy: str = "fixed"
+    decisions: int = 0
+    stop_reason: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "policy": self.policy,
+            "decisions": self.decisions,
+            "stop_reason": self.stop_reason,
             "session": self.session,
             "measured": self.measured,
             "skipped_done": self.skipped_done,
@@ -108,6 +115,46 @@ class ProbeResult:
             "photos": self.photos,
             "seconds": round(self.seconds, 3),
         }
+
+
+@dataclass(frozen=True)
+class AdaptivePolicy:
+    """The adaptive sampling policy of the probe (``probe.policy = "adaptive"``), SI units.
+
+    After each measurement :func:`leafprobe.sampling.decide` picks the next leaf and plan location
+    (or stops) from every value measured so far, this run's and earlier runs'.
+
+    Attributes
+    ----------
+    prior : leafprobe.sampling.Prior
+        Prior of the hierarchical model, in units of the indicator.
+    target : {"spread", "ranking"}
+        What the user asks for.
+    precision : float
+        Stop once the target's uncertainty is at most this; 0 = never.
+    budget_s : float
+        Sensor + travel time the plant may take, seconds (``inf`` = no limit).
+    indicator : str
+        The trace parameter modelled (a name of :func:`leafprobe.fluorescence.analyze_trace`'s
+        parameters).
+    leaf_switch_s : float
+        Time of a leaf change (retreat, approach, photos), seconds.
+    """
+
+    prior: Prior
+    target: str = "spread"
+    precision: float = 0.0
+    budget_s: float = float("inf")
+    indicator: str = "stress_ratio"
+    leaf_switch_s: float = 10.0
+
+    @classmethod
+    def from_params(cls, params: Any) -> "AdaptivePolicy":
+        """From the ``[probe]`` config (:class:`leafprobe.config.ProbeParams`; ``budget_s = 0`` = no limit)."""
+        return cls(prior=Prior(params.prior_mean, params.prior_between_sd, params.prior_within_sd),
+                   target=params.target, precision=params.precision,
+                   budget_s=params.budget_s if params.budget_s > 0 else float("inf"),
+                   indicator=params.indicator, leaf_switch_s=params.leaf_switch_s)
 
 
 def location_offsets(direction: ArrayLike, count: int, radius_m: float) -> NDArray[np.float64]:
@@ -176,6 +223,7 @@ def probe(
     plan_params: Any = None,
     stereo: bool = True,
     max_correction_m: float = 0.008,
+    adaptive: AdaptivePolicy | None = None,
 ) -> ProbeResult:
     """Execute the scan's plan on ``rig``; see the module docstring.
 
@@ -214,6 +262,10 @@ def probe(
     max_correction_m : float
         Largest correction along the sensor axis, metres; beyond it the location (the leaf, for
         its first location) is not measured.
+    adaptive : AdaptivePolicy, optional
+        Sample adaptively (:func:`_probe_adaptive`) instead of every location of every leaf in plan
+        order; the candidates are the plan's locations (or, without them, ``locations`` points
+        ``location_radius_m`` around the target) and ``progress`` counts measurements.
 
     Returns
     -------
@@ -249,56 +301,65 @@ def probe(
     journal = Journal.open(scan, session)
     done_before = journal.done_leaves()
     journal.record("session-start", planned=[int(t["leaf_id"]) for t in targets],
-                   resumed=bool(done_before), protocol=getattr(protocol, "name", str(protocol)))
+                   resumed=bool(done_before if adaptive is None else journal.events), protocol=getattr(protocol, "name", str(protocol)),
+                   policy="fixed" if adaptive is None else "adaptive")
     measured: list[int] = []
     skipped: list[int] = []
     flagged: dict[int, str] = {}
     traces = photos = 0
     total = len(targets)
+    outcome = None
     try:
         rig.cnc.home()
         rig.gimbal.home()
-        for n, target in enumerate(targets, 1):
-            leaf_id = int(target["leaf_id"])
-            if leaf_id in done_before:
-                skipped.append(leaf_id)
+        if adaptive is not None:
+            outcome = _probe_adaptive(_Visit(scan, rig, kinematics, journal, session, clock, settle_s, speed_m_s,
+                                             max_correction_m, stereo, route, visits), targets, protocol, adaptive,
+                                      locations=locations, radius_m=location_radius_m, progress=progress)
+            measured, skipped, flagged = outcome.measured, outcome.earlier, outcome.flagged
+            traces, photos = outcome.traces, outcome.photos
+        else:
+            for n, target in enumerate(targets, 1):
+                leaf_id = int(target["leaf_id"])
+                if leaf_id in done_before:
+                    skipped.append(leaf_id)
+                    if progress:
+                        progress(n, total)
+                    continue
+                attempt = journal.attempts(leaf_id) + 1
+                journal.record("start", leaf_id=leaf_id, attempt=attempt)
+                ctx = _LeafRun(scan, rig, kinematics, target, journal, session, attempt, clock, settle_s, speed_m_s,
+                               max_correction_m)
+                skip = None
+                for seg in visits.get(leaf_id, []):
+                    kind, to_pose = seg.get("kind"), seg.get("to_pose")
+                    if skip is not None and (to_pose == "sensor" or (kind == "retreat" and to_pose == "photo")):
+                        continue  # flagged at the photo pose: back out without approaching
+                    if kind == "approach" and to_pose == "photo":
+                        _aim(rig, kinematics, target["photo"])  # aim at the entry point, then come in
+                    elif kind == "approach" and to_pose == "sensor":
+                        _aim(rig, kinematics, target["sensor"])  # turn: the sensor faces the leaf
+                    if ctx.on_axis(seg):
+                        ctx.follow_axis_leg(seg)  # stop above the corrected surface / leave from where it is
+                    else:
+                        _follow(rig, kinematics, seg, route, speed_m_s, leaf_id)
+                    if kind == "approach" and to_pose == "photo":
+                        photos += ctx.photos()
+                        skip = ctx.correct(stereo=stereo)
+                        if skip is not None:
+                            flagged[leaf_id] = skip
+                            journal.record("skipped", leaf_id=leaf_id, attempt=attempt, flag=skip,
+                                           corrections_mm=ctx.corrections_mm())
+                            logger.warning("leaf %d skipped (%s): not approached", leaf_id, skip)
+                    elif kind == "approach" and to_pose == "sensor":
+                        traces += ctx.measure(protocol, locations=locations, radius_m=location_radius_m)
+                    elif kind == "retreat" and to_pose == "photo":
+                        _aim(rig, kinematics, target["photo"])  # unflip
+                if skip is None:
+                    journal.record("done", leaf_id=leaf_id, attempt=attempt)
+                    measured.append(leaf_id)
                 if progress:
                     progress(n, total)
-                continue
-            attempt = journal.attempts(leaf_id) + 1
-            journal.record("start", leaf_id=leaf_id, attempt=attempt)
-            ctx = _LeafRun(scan, rig, kinematics, target, journal, session, attempt, clock, settle_s, speed_m_s,
-                           max_correction_m)
-            skip = None
-            for seg in visits.get(leaf_id, []):
-                kind, to_pose = seg.get("kind"), seg.get("to_pose")
-                if skip is not None and (to_pose == "sensor" or (kind == "retreat" and to_pose == "photo")):
-                    continue  # flagged at the photo pose: back out without approaching
-                if kind == "approach" and to_pose == "photo":
-                    _aim(rig, kinematics, target["photo"])  # aim at the entry point, then come in
-                elif kind == "approach" and to_pose == "sensor":
-                    _aim(rig, kinematics, target["sensor"])  # turn: the sensor faces the leaf
-                if ctx.on_axis(seg):
-                    ctx.follow_axis_leg(seg)  # stop above the corrected surface / leave from where it is
-                else:
-                    _follow(rig, kinematics, seg, route, speed_m_s, leaf_id)
-                if kind == "approach" and to_pose == "photo":
-                    photos += ctx.photos()
-                    skip = ctx.correct(stereo=stereo)
-                    if skip is not None:
-                        flagged[leaf_id] = skip
-                        journal.record("skipped", leaf_id=leaf_id, attempt=attempt, flag=skip,
-                                       corrections_mm=ctx.corrections_mm())
-                        logger.warning("leaf %d skipped (%s): not approached", leaf_id, skip)
-                elif kind == "approach" and to_pose == "sensor":
-                    traces += ctx.measure(protocol, locations=locations, radius_m=location_radius_m)
-                elif kind == "retreat" and to_pose == "photo":
-                    _aim(rig, kinematics, target["photo"])  # unflip
-            if skip is None:
-                journal.record("done", leaf_id=leaf_id, attempt=attempt)
-                measured.append(leaf_id)
-            if progress:
-                progress(n, total)
         for seg in tail:
             _follow(rig, kinematics, seg, route, speed_m_s, None)
     except BaseException as err:
@@ -314,7 +375,220 @@ def probe(
         traces=traces,
         photos=photos,
         seconds=time.perf_counter() - t0,
+        policy="fixed" if adaptive is None else "adaptive",
+        decisions=0 if outcome is None else outcome.decisions,
+        stop_reason="" if outcome is None else outcome.stop_reason,
     )
+
+
+@dataclass
+class _Visit:
+    """What a leaf visit needs besides the leaf (the adaptive loop's rig-side state)."""
+
+    scan: Scan
+    rig: Any
+    kin: HeadKinematics
+    journal: Journal
+    session: str
+    clock: Clock
+    settle_s: float
+    speed: float | None
+    max_correction_m: float
+    stereo: bool
+    route: Route | None
+    visits: dict[int, list[dict]]
+    photos: int = 0
+
+    def arrive(self, target: dict) -> tuple["_LeafRun", str | None]:
+        """Go to a leaf and down to its sensor pose: the planned (or routed) legs, photos, stereo
+        correction. A flagged leaf is backed out of without approaching (the flag returned)."""
+        lid = int(target["leaf_id"])
+        attempt = self.journal.attempts(lid) + 1
+        self.journal.record("start", leaf_id=lid, attempt=attempt)
+        ctx = _LeafRun(self.scan, self.rig, self.kin, target, self.journal, self.session, attempt, self.clock,
+                       self.settle_s, self.speed, self.max_correction_m)
+        for seg in self.visits.get(lid, []):
+            kind, to_pose = seg.get("kind"), seg.get("to_pose")
+            if kind == "retreat":
+                break
+            if kind == "approach" and to_pose in ("photo", "sensor"):
+                _aim(self.rig, self.kin, target[to_pose])  # the photo angles / turned to face the leaf
+            if ctx.on_axis(seg):
+                ctx.follow_axis_leg(seg)
+            else:
+                _follow(self.rig, self.kin, seg, self.route, self.speed, lid)
+            if kind == "approach" and to_pose == "photo":
+                self.photos += ctx.photos()
+                flag = ctx.correct(stereo=self.stereo)
+                if flag is not None:
+                    self.journal.record("skipped", leaf_id=lid, attempt=attempt, flag=flag,
+                                        corrections_mm=ctx.corrections_mm())
+                    logger.warning("leaf %d skipped (%s): not approached", lid, flag)
+                    self.leave(ctx, approached=False)
+                    return ctx, flag
+        return ctx, None
+
+    def leave(self, ctx: "_LeafRun", *, approached: bool = True) -> None:
+        """Back out of a leaf along its planned retreat legs (from wherever the head is)."""
+        for seg in self.visits.get(ctx.leaf_id, []):
+            if seg.get("kind") != "retreat":
+                continue
+            if seg.get("to_pose") == "photo":
+                if not approached:
+                    continue
+                if ctx.on_axis(seg):
+                    ctx.follow_axis_leg(seg)
+                else:
+                    _follow(self.rig, self.kin, seg, self.route, self.speed, ctx.leaf_id)
+                _aim(self.rig, self.kin, ctx.target["photo"])  # unflip
+            else:
+                _follow(self.rig, self.kin, seg, self.route, self.speed, ctx.leaf_id)
+        if approached:
+            self.journal.record("done", leaf_id=ctx.leaf_id, attempt=ctx.attempt)
+
+
+@dataclass
+class _AdaptiveOutcome:
+    measured: list[int]
+    earlier: list[int]
+    flagged: dict[int, str]
+    traces: int
+    photos: int
+    decisions: int
+    stop_reason: str
+
+
+def _with_locations(target: dict, count: int, radius_m: float) -> dict:
+    """The target with its plan locations; a plan without them gets the centre and a circle of
+    ``count - 1`` points ``radius_m`` around it (:func:`location_offsets`), each as a location."""
+    if target.get("locations"):
+        return target
+    se = target["sensor"]
+    off = location_offsets(boresight(se["pan"], se["tilt"]), count, radius_m)
+    surface = target.get("surface_m")
+    return {**target, "locations": [
+        {"position": (np.asarray(se["position"], dtype=float) + o).round(6).tolist(),
+         "point_m": None if surface is None else (np.asarray(surface, dtype=float) + o).round(6).tolist(),
+         "gap_mm": target.get("sensor_gap_mm")} for o in off]}
+
+
+def _candidates(targets: list[dict]) -> NDArray[np.float64]:
+    """(L, K, 3) world points (metres) of the locations of each leaf, NaN-padded."""
+    if len(targets) < 2:
+        raise InputDataError(f"the adaptive policy needs at least two planned leaves, got {len(targets)}; "
+                             "plan more leaves or set probe.policy = \"fixed\"")
+    K = max(len(t["locations"]) for t in targets)
+    pos = np.full((len(targets), K, 3), np.nan)
+    for i, t in enumerate(targets):
+        for k, q in enumerate(t["locations"]):
+            pos[i, k] = q["point_m"] if q.get("point_m") is not None else q["position"]
+    return pos
+
+
+def _indicator(trace: Any, protocol: Any, name: str) -> float:
+    from leafprobe.fluorescence import analyze_trace
+
+    v = analyze_trace(trace, protocol).parameters.get(name)
+    return float("nan") if v is None or not np.isfinite(v) else float(v)
+
+
+def _measured_on_disk(v: _Visit, ids: list[int], K: int, protocol: Any, policy: AdaptivePolicy
+                      ) -> tuple[dict[tuple[int, int], float], float]:
+    """What earlier runs measured, from the journal and the stored traces: ``(leaf index, location)
+    -> indicator`` (NaN: failed, or not measurable), and the sampling time they spent, seconds."""
+    from leafprobe.fluorescence import Trace
+
+    index = {lid: i for i, lid in enumerate(ids)}
+    done: dict[tuple[int, int], float] = {}
+    cost: dict[tuple[int, int], float] = {}
+    fs = v.scan.get_fileset(MEASUREMENTS) if v.scan.has_fileset(MEASUREMENTS) else None
+    for e in v.journal.events:
+        i = index.get(e.get("leaf_id"))
+        step = e.get("step")
+        if i is None:
+            continue
+        if step == "skipped":
+            done.update({(i, k): float("nan") for k in range(K)})
+        elif step == "location-skipped":
+            done[(i, int(e["location"]))] = float("nan")
+        elif step == "trace" and "location" in e and fs is not None and fs.has_file(e["file"]):
+            trace = Trace.from_json(fs.get_file(e["file"]).read_raw(), source=e["file"])
+            done[(i, int(e["location"]))] = _indicator(trace, protocol, policy.indicator)
+        elif step == "decision" and not e.get("stop"):
+            cost[(i, int(e["location"]))] = float(e["cost_s"])
+    return done, sum(cost.get(key, 0.0) for key in done)
+
+
+def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: AdaptivePolicy, *, locations: int,
+                    radius_m: float, progress: Callable[[int, int], None] | None) -> _AdaptiveOutcome:
+    """The adaptive loop: decide, journal the decision, go there, measure one location, repeat.
+
+    The candidates are the plan's locations of every planned leaf (a plan without them: the centre
+    and a circle, as the fixed policy measures, each checked in the stereo pair). Each decision is journaled
+    (step ``decision``: the chosen leaf and location, or ``stop``, with the reason, the target's
+    uncertainty, the chosen step's cost and the time spent so far, seconds) before the robot moves;
+    a location the stereo check rejects is journaled ``location-skipped``. The leg to a new leaf is
+    routed from wherever the robot is (the plan's global leg when it starts there). On resume the
+    policy continues from the traces on disk and never measures a location twice.
+    """
+    from leafprobe.sampling import SamplingPlan, decide
+
+    targets = [_with_locations(t, locations, radius_m) for t in targets]
+    ids = [int(t["leaf_id"]) for t in targets]
+    pos = _candidates(targets)
+    sensor_s = float(sum(ph.duration_s for ph in protocol.phases))
+    plan = SamplingPlan(pos, policy.prior, target=policy.target, precision=policy.precision,
+                        budget_s=policy.budget_s, sensor_s=sensor_s, speed_m_s=v.speed or 0.05,
+                        leaf_switch_s=policy.leaf_switch_s, leaf_ids=tuple(ids))
+    done, elapsed = _measured_on_disk(v, ids, pos.shape[1], protocol, policy)
+    earlier = sorted({ids[i] for (i, _), y in done.items() if np.isfinite(y)})
+    out = _AdaptiveOutcome([], earlier, {}, 0, 0, 0, "")
+    total = int(np.isfinite(pos).all(-1).sum())
+    ctx: _LeafRun | None = None
+    cur = last = -1  # the leaf the head is on (-1: none) and its last location
+    while True:
+        keys = list(done)
+        li = np.array([i for i, _ in keys], dtype=np.int64)
+        lo = np.array([k for _, k in keys], dtype=np.int64)
+        at = pos[cur, last] if ctx is not None else v.kin.gimbal_centre(v.rig.cnc.get_position())
+        t = time.perf_counter()
+        d = decide(plan, li, lo, [done[q] for q in keys], elapsed_s=elapsed, at_m=at, at_leaf=cur)
+        out.decisions += 1
+        v.journal.record("decision", leaf_id=None if d.stop else ids[d.leaf], location=None if d.stop else d.location,
+                         stop=d.stop, reason=d.reason, uncertainty=float(d.uncertainty), cost_s=round(d.cost_s, 3),
+                         elapsed_s=round(elapsed, 3), measured=len(keys),
+                         overhead_s=round(time.perf_counter() - t, 4))
+        if d.stop:
+            out.stop_reason = d.reason
+            break
+        if d.leaf != cur:
+            if ctx is not None:
+                v.leave(ctx)
+            ctx, flag = v.arrive(targets[d.leaf])
+            cur = d.leaf
+            if flag is not None:
+                out.flagged[ids[d.leaf]] = flag
+                done.update({(d.leaf, k): float("nan") for k in range(pos.shape[1])})
+                ctx, cur = None, -1
+                continue
+        trace = ctx.measure_location(protocol, d.location)
+        last = d.location
+        if trace is None:
+            v.journal.record("location-skipped", leaf_id=ids[d.leaf], attempt=ctx.attempt, location=d.location,
+                             reason="no usable leaf surface there in the stereo pair")
+            done[(d.leaf, d.location)] = float("nan")
+        else:
+            done[(d.leaf, d.location)] = _indicator(trace, protocol, policy.indicator)
+            out.traces += 1
+            if ids[d.leaf] not in out.measured:
+                out.measured.append(ids[d.leaf])
+        elapsed += d.cost_s
+        if progress:
+            progress(len(done), total)
+    if ctx is not None:
+        v.leave(ctx)
+    out.photos = v.photos
+    return out
 
 
 def _follow(rig: Any, kinematics: HeadKinematics, seg: dict, route: Route | None, speed: float | None,
@@ -499,6 +773,40 @@ class _LeafRun:
         return count
 
 
+    def measure_location(self, protocol: Any, k: int) -> Any:
+        """Run the protocol at plan location ``k`` alone (the adaptive policy's step): up to the hop
+        height, across, down, settle, measure, store the trace, journal it, back up ``hop``.
+
+        Returns the trace, or None when the stereo check found no usable surface there (not moved).
+        """
+        locs = self.target["locations"]
+        corr = self.correction[k] if self.correction is not None else 0.0
+        if not np.isfinite(corr):
+            return None
+        kin, rig, axis, hop = self.kin, self.rig, self._axis(), self.hop()
+        goal = np.asarray(locs[k]["position"], dtype=float) + corr * axis
+        here = kin.gimbal_centre(rig.cnc.get_position())
+        lift = max(float(self._height(here)[0]), float(self._height(goal + hop * axis)[0]))
+        for p in (here + (lift - float(self._height(here)[0])) * axis, goal + (lift - float(self._height(goal)[0])) * axis,
+                  goal):
+            rig.cnc.move_to(kin.cnc_position(p), speed=self.speed)
+        self.clock.sleep(self.settle_s)
+        trace = rig.ambit.run(protocol)
+        file_id = f"leaf{self.leaf_id}_loc{k}"
+        spot = None if locs[k].get("point_m") is None else \
+            (np.asarray(locs[k]["point_m"], dtype=float) + corr * axis).round(6).tolist()
+        self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", {
+            "leaf_id": self.leaf_id, "location": k, "offset_m": (goal - np.asarray(self.target["sensor"]["position"],
+                                                                                  dtype=float)).tolist(),
+            "protocol": getattr(protocol, "name", str(protocol)), "gap_mm": locs[k].get("gap_mm"),
+            "correction_mm": round(float(corr) * 1000.0, 3), "location_m": spot,
+            "session": self.journal.session, "attempt": self.attempt,
+        })
+        self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)
+        rig.cnc.move_to(kin.cnc_position(goal + hop * axis), speed=self.speed)
+        return trace
+
+
 def _travel(rig: Any, kinematics: HeadKinematics, gimbal_path: NDArray[np.float64], speed: float | None) -> None:
     cnc_path = np.array([kinematics.cnc_position(p) for p in np.atleast_2d(gimbal_path)])
     rig.cnc.travel(cnc_path, speed=speed)
@@ -578,5 +886,6 @@ def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, 
                        locations=config.probe.locations, location_radius_m=config.probe.location_radius_m,
                        settle_s=config.probe.settle_s, speed_m_s=rig_cfg.speed_m_s, route=route,
                        leaves=leaves, clock=rig.clock, progress=progress, plan_params=config.plan,
-                       stereo=config.probe.stereo, max_correction_m=config.probe.max_correction_m)
+                       stereo=config.probe.stereo, max_correction_m=config.probe.max_correction_m,
+                       adaptive=AdaptivePolicy.from_params(config.probe) if config.probe.policy == "adaptive" else None)
     return {"scan": str(scan.path), **result.to_dict()}

@@ -62,6 +62,8 @@ class SamplingPlan:
         CNC speed, m/s.
     leaf_switch_s : float
         Extra time to change leaf, seconds.
+    leaf_ids : sequence of int, optional
+        The leaves' ids, for the decisions' reasons (default: their indices).
     """
 
     positions_m: NDArray[np.float64]
@@ -72,6 +74,7 @@ class SamplingPlan:
     sensor_s: float = 147.0
     speed_m_s: float = 0.05
     leaf_switch_s: float = 10.0
+    leaf_ids: tuple[int, ...] | None = None
     _shape: tuple[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -84,6 +87,8 @@ class SamplingPlan:
             v = float(getattr(self, name))
             if np.isnan(v) or v < 0 or (name == "speed_m_s" and v == 0):
                 raise InputDataError(f"{name} must be a number >= 0 (speed > 0), got {v}")
+        if self.leaf_ids is not None and len(self.leaf_ids) != pos.shape[0]:
+            raise InputDataError(f"leaf_ids gives {len(self.leaf_ids)} ids for {pos.shape[0]} leaves")
         object.__setattr__(self, "positions_m", pos)
         object.__setattr__(self, "_shape", pos.shape[:2])
 
@@ -213,11 +218,12 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
     score = np.where(fits, gain / cost, -np.inf)
     r = int(np.argmax(score))
     i = int(open_leaves[r])
+    name = i if plan.leaf_ids is None else plan.leaf_ids[i]
     if post.n[i] == 0:
-        why = f"leaf {i} is not measured yet"
+        why = f"leaf {name} is not measured yet"
     elif post.leaf_sigma2[i] > post.sigma2:
-        why = f"leaf {i}'s locations disagree (sd {np.sqrt(post.leaf_sigma2[i]):.3g} > pooled {np.sqrt(post.sigma2):.3g})"
+        why = f"leaf {name}'s locations disagree (sd {np.sqrt(post.leaf_sigma2[i]):.3g} > pooled {np.sqrt(post.sigma2):.3g})"
     else:
-        why = f"leaf {i} is the most uncertain where it matters for the {plan.target}"
+        why = f"leaf {name} is the most uncertain where it matters for the {plan.target}"
     return Decision(False, i, int(loc_choice[r]), f"{why}; expected {plan.target} uncertainty "
                     f"{u_now:.4g} -> {u_now - gain[r]:.4g}", u_now, float(cost[r]))
