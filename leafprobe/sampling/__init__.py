@@ -6,13 +6,15 @@ Public API (implementations in private modules):
   :class:`Posterior` (a prior from earlier leaves: :meth:`Prior.from_leaf_values`);
 - what the user asks for and its uncertainty: :func:`spread`, :func:`ranking_discordance`;
 - the policy: :class:`SamplingPlan`, :func:`decide` → :class:`Decision`;
-- placement of leaf-mounted devices: :func:`advise_placement` → :class:`Placement`.
+- placement of leaf-mounted devices: :func:`advise_placement` → :class:`Placement`, explained
+  for a user by :func:`placement_advice` (``leafprobe advise``, the viewer).
 """
 
 from leafprobe.sampling._model import Posterior, Prior, fit_posterior
 from leafprobe.sampling._targets import TARGETS, ranking_discordance, spread
 from leafprobe.sampling._policy import Decision, SamplingPlan, decide, target_uncertainty
 from leafprobe.sampling._placement import Placement, advise_placement
+from leafprobe.sampling._advice import placement_advice
 
 __all__ = [
     "Prior",
@@ -27,4 +29,5 @@ __all__ = [
     "target_uncertainty",
     "Placement",
     "advise_placement",
+    "placement_advice",
 ]

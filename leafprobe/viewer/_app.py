@@ -12,7 +12,9 @@ Built by :func:`create_app` (never at import).
   for the selected leaf its values (rounded to what the sensor resolves), its photo (click for full
   size) and its traces against their own time stamps with the protocol's light phases shaded. A
   leaf without traces says why (unreachable and the planner's reason, measured off the leaf, a
-  probe that did not finish). The page opens on the first measured leaf.
+  probe that did not finish). The page opens on the first measured leaf. Beside the plant summary:
+  where N leaf-mounted sensors would best represent the plant, each leaf with its point and reason
+  (:func:`leafprobe.sampling.placement_advice`).
 
 Every request is checked before Dash sees it: its ``Host`` header must name this machine
 (``localhost``, ``127.0.0.1``, ``::1``) or the bound host, so a web page that re-binds its own DNS
@@ -30,6 +32,7 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 
 from leafprobe.errors import LeafprobeError
+from leafprobe.sampling import placement_advice
 from leafprobe.store import Database
 from leafprobe.viewer._data import COLOUR_KEYS, ScanView, load_db_summary, load_scan_view
 
@@ -309,6 +312,11 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
                        "not photoinhibition: read Fv/Fm next to it for photodamage.",
                        style={"fontSize": "small", "color": "#555"}),
                 html.Div(id="plant-summary", style={"marginTop": "8px"}),
+                html.Div(style={"marginTop": "8px"}, children=[
+                    html.Label("leaf-mounted sensors ", htmlFor="advice-devices"),
+                    dcc.Input(id="advice-devices", type="number", min=1, max=20, step=1, value=3,
+                              style={"width": "50px"}),
+                    html.Div(id="placement-advice", style={"fontSize": "13px"})]),
                 html.Label("leaf"),
                 dcc.RadioItems(id="leaf-select", options=[], value=None,
                                labelStyle={"display": "inline-block", "marginRight": "8px"}),
@@ -410,6 +418,24 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
             info.append(html.P(f"no traces: {leaf.why_not_measured or 'not measured'}", id="leaf-why",
                                style={"color": "#a05000"}))
         return info, leaf.photo_data_uri, _trace_figure(view, leaf.id)
+
+    @app.callback(Output("placement-advice", "children"), Input("scan-select", "value"),
+                  Input("advice-devices", "value"))
+    def _show_advice(sid: str | None, n_devices: Any):
+        view = view_of(sid)
+        if not view.advice_rows:
+            return ""
+        try:
+            doc = placement_advice(view.advice_rows, int(n_devices or 0), scan_id=view.scan_id)
+        except (LeafprobeError, ValueError, TypeError) as err:
+            return html.P(str(err), id="advice-note", style={"color": "#a05000"})
+        items = [html.Li([html.A(f"leaf {lf['leaf_id']}", href=f"?scan={sid}&leaf={lf['leaf_id']}"),
+                          "" if lf["point_mm"] is None else " at (" + ", ".join(f"{c:.0f}" for c in lf["point_mm"])
+                          + ") mm", f": {lf['reason']}"]) for lf in doc["leaves"]]
+        return [html.P(f"{len(items)} sensors on these leaves reproduce the plant's mean "
+                       f"{_fmt(doc['chosen']['mean'])} (all leaves {_fmt(doc['plant']['mean'])}) and spread "
+                       f"{_fmt(doc['chosen']['between_leaf_sd'])} ({_fmt(doc['plant']['between_leaf_sd'])}):"),
+                html.Ul(items, id="advice-items")]
 
     @app.callback(Output("leaf-photo", "style"), Input("leaf-photo", "n_clicks"))
     def _photo_size(clicks: int | None):

@@ -74,6 +74,9 @@ class ScanView:
     missing: list[str] = field(default_factory=list)
     #: z of the pot rim, metres (leaf heights are given above it).
     base_z_m: float = -0.315
+    #: One row per analysed measurement for the placement advice
+    #: (:func:`leafprobe.sampling.placement_advice`): leaf, location, flags, point (mm), parameters.
+    advice_rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def measured(self) -> list[int]:
@@ -168,9 +171,15 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                     if spread is not None:
                         leaf.spreads[key] = spread
             leaf.flags += [f for f in entry.get("flags", []) if f not in leaf.flags]
+        for m in analysis.get("measurements", []):
+            if isinstance(m, dict) and m.get("leaf_id") in view.leaves:
+                view.advice_rows.append({"leaf": m["leaf_id"], "location": m.get("location_index"),
+                                         "file": m.get("file"), "flags": ";".join(m.get("flags") or []),
+                                         **{k: v for k, v in (m.get("parameters") or {}).items() if k in COLOUR_KEYS}})
     else:
         view.missing.append(f"analysis (run `leafprobe {PRODUCED_BY[ANALYSIS]}`)")
 
+    spots: dict[str, list[float]] = {}
     if scan.has_fileset(MEASUREMENTS):
         for f in scan.get_fileset(MEASUREMENTS).get_files():
             lid = f.get_metadata("leaf_id")
@@ -187,12 +196,16 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                     where = f.get_metadata("location_m")  # the spot on the leaf, as the probe recorded it
                     if where is not None and len(where) == 3:
                         leaf.locations_m.append([float(c) for c in where])
+                        spots[f.filename] = [float(c) for c in where]
             except (LeafprobeError, ValueError, KeyError) as err:
                 logger.warning("skipping unreadable measurement %s: %s", f.path, err)
     else:
         view.missing.append(f"measurements (run `leafprobe {PRODUCED_BY[MEASUREMENTS]}`)")
     for leaf in view.leaves.values():
         leaf.traces.sort(key=lambda t: (t["location"] is None, t["location"]))
+    for row in view.advice_rows:  # the spot the probe recorded, else the leaf's centroid
+        where = spots.get(row.pop("file", None) or "", view.leaves[row["leaf"]].centroid_m)
+        row.update(zip(("x_mm", "y_mm", "z_mm"), (round(1000.0 * float(c), 1) for c in where)))
     base = (scan.get_metadata("leafprobe") or {}).get("scan_path", {}) or {}
     view.base_z_m = float(base.get("plant_base_z_m", view.base_z_m))
     _explain_unmeasured(scan, view)
