@@ -50,7 +50,8 @@ import time
 
 import numpy as np
 
-LOC_UV = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (-0.5, 0.0), (0.0, -0.5))
+LOC_UV = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (-0.5, 0.0), (0.0, -0.5),  # the probe's 5 (fixed policy)
+          (0.354, 0.354), (-0.354, 0.354), (-0.354, -0.354), (0.354, -0.354))  # + the diagonals: the probe's 9
 TRUTH_UV = tuple((u, v) for u in (-0.75, 0.0, 0.75) for v in (-0.75, 0.0, 0.75))
 PRECISIONS = {"spread": (0.005, 0.002, 0.001), "ranking": (0.02, 0.01, 0.005)}
 
@@ -62,11 +63,19 @@ def _parse(args: list[str]) -> argparse.Namespace:
     ap.add_argument("--train", type=int, default=20)
     ap.add_argument("--leaves", type=int, default=10)
     ap.add_argument("--devices", type=int, default=3)
-    return ap.parse_args(args)
+    ap.add_argument("--candidates", type=int, default=5, help="candidate locations per leaf (5 .. 13) offered to "
+                    "the adaptive policy; the fixed policies measure the first 5")
+    ap.add_argument("--probe", action="store_true", help="also run the adaptive probe on a twin scan (overhead "
+                    "of each decision with its re-planned legs)")
+    a = ap.parse_args(args)
+    if not 5 <= a.candidates <= len(LOC_UV):
+        ap.error(f"--candidates must lie in 5 .. {len(LOC_UV)}")
+    return a
 
 
-def make_plant(seed: int, n_leaves: int, replicates: int, protocol) -> dict:
-    """A twin plant: candidate positions (L, 5, 3) m, truth (L,), values (R, L, 5)."""
+def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: int = 5) -> dict:
+    """A twin plant: candidate positions (L, K, 3) m, truth (L,), values (R, L, K), the noise-free
+    within-leaf sd over the truth grid (L,), covariates (L, 2): height (m) and the normal's z."""
     from leafprobe.acquisition._probe import location_offsets
     from leafprobe.fluorescence import analyze_trace, simulate_trace
     from leafprobe.sim.plants import PLANT_KINDS, generate_plant
@@ -75,9 +84,12 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol) -> dict:
     plant = generate_plant(kind, seed=seed, leaves=n_leaves)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 17]))
     L = len(plant.leaves)
-    pos = np.empty((L, len(LOC_UV), 3))
+    uvs = LOC_UV[:candidates]
+    pos = np.empty((L, len(uvs), 3))
     truth = np.empty(L)
-    values = np.empty((replicates, L, len(LOC_UV)))
+    grad_sd = np.empty(L)
+    cov = np.empty((L, 2))
+    values = np.empty((replicates, L, len(uvs)))
 
     def ratio(trace) -> float:
         v = analyze_trace(trace, protocol).parameters.get("stress_ratio")
@@ -85,14 +97,57 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol) -> dict:
 
     for i, lf in enumerate(plant.leaves):
         radius = float(np.sqrt(lf.area_m2 / np.pi))
-        pos[i] = lf.centroid_m + location_offsets(lf.normal, len(LOC_UV), 0.5 * radius)
-        truth[i] = np.mean([ratio(simulate_trace(lf.physiology, protocol, location=uv, noise=0.0)) for uv in TRUTH_UV])
+        e1, e2 = location_offsets(lf.normal, 5, 1.0)[[1, 2]]  # unit vectors of the leaf plane
+        pos[i] = lf.centroid_m + radius * np.array([u * e1 + v * e2 for u, v in uvs])
+        grid = [ratio(simulate_trace(lf.physiology, protocol, location=uv, noise=0.0)) for uv in TRUTH_UV]
+        truth[i], grad_sd[i] = np.mean(grid), np.std(grid, ddof=1)
+        cov[i] = lf.centroid_m[2], lf.normal[2] / np.linalg.norm(lf.normal)
         for r in range(replicates):
-            for k, uv in enumerate(LOC_UV):
+            for k, uv in enumerate(uvs):
                 tr = simulate_trace(lf.physiology, protocol, location=uv, rng=rng,
                                     gap_m=float(rng.uniform(0.001, 0.004)), angle_rad=float(rng.uniform(0.0, 0.3)))
                 values[r, i, k] = ratio(tr)
-    return {"seed": seed, "kind": kind, "positions": pos, "truth": truth, "values": values}
+    return {"seed": seed, "kind": kind, "positions": pos, "truth": truth, "values": values, "gradient_sd": grad_sd,
+            "covariates": cov}
+
+
+def _covariates(train: list[dict], plants: list[dict]) -> dict:
+    """Do the leaf's height and orientation predict its indicator? Within-plant linear regression
+    fitted on the training plants, R² on the held-out ones (0 = no help, as a prior mean)."""
+    def centred(ps):
+        X = np.concatenate([p["covariates"] - p["covariates"].mean(0) for p in ps])
+        y = np.concatenate([p["truth"] - p["truth"].mean() for p in ps])
+        return X, y
+
+    X, y = centred(train)
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    Xh, yh = centred(plants)
+    r2 = 1.0 - float(((yh - Xh @ beta) ** 2).sum() / (yh**2).sum())
+    corr = [float(np.corrcoef(Xh[:, j], yh)[0, 1]) for j in range(Xh.shape[1])]
+    return {"held_out_r2": round(r2, 4), "corr_height": round(corr[0], 3), "corr_normal_z": round(corr[1], 3),
+            "used": bool(r2 > 0.05)}
+
+
+def _probe_on_twin(tmp: str) -> dict:
+    """The adaptive probe on a small twin scan (pilea, 8 views at quarter resolution): wall time of each
+    decision with the legs it re-planned (routing from where the robot is), seconds."""
+    from pathlib import Path
+
+    from leafprobe.acquisition import run_probe
+    from leafprobe.config import Config
+    from leafprobe.planning import plan
+    from leafprobe.store import open_scan
+    from leafprobe.testing import make_test_scan
+
+    cfg = Config.model_validate({
+        "probe": {"settle_s": 0.0, "policy": "adaptive", "target": "ranking", "candidates": 9},
+        "rig": {"intrinsics": {"width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625,
+                               "cy": 153.625}}})
+    path = make_test_scan(Path(tmp), "pilea", 0, views=8, scale=0.25)
+    plan(open_scan(path), cfg.plan, cfg.rig, leaves_from="ground_truth")
+    r = run_probe(path, cfg)
+    return {"decisions": r["decisions"], "traces": r["traces"], "overhead_s_mean": r["overhead_s_mean"],
+            "overhead_s_max": r["overhead_s_max"], "stop_reason": r["stop_reason"]}
 
 
 def _errors(post, truth: np.ndarray) -> tuple[float, float]:
@@ -166,7 +221,7 @@ def run(args: list[str]) -> dict:
 
     train = [make_plant(s, a.leaves, 1, protocol) for s in range(a.train)]
     prior = Prior.from_leaf_values([v for p in train for v in p["values"][0]])
-    plants = [make_plant(1000 + s, a.leaves, a.replicates, protocol) for s in range(a.plants)]
+    plants = [make_plant(1000 + s, a.leaves, a.replicates, protocol, a.candidates) for s in range(a.plants)]
 
     fixed: dict[str, list[tuple[float, float, float, float]]] = {f"fixed_{K}": [] for K in range(1, 6)}
     curves: dict[str, list[np.ndarray]] = {"adaptive_spread": [], "adaptive_ranking": []}
@@ -214,6 +269,13 @@ def run(args: list[str]) -> dict:
         "prior": {"mean": round(prior.mean, 4), "between_sd": round(prior.between_sd, 4),
                   "within_sd": round(prior.within_sd, 4)},
         "truth_between_leaf_sd_mean": round(float(np.mean([p["truth"].std(ddof=1) for p in plants])), 4),
+        # the twin's within-leaf gradients: noise-free sd over the leaf (3 x 3 grid), and the sd of the
+        # fixed 5 locations as measured (gradient + sensor noise)
+        "truth_within_leaf_sd_mean": round(float(np.mean([p["gradient_sd"] for p in plants])), 4),
+        "measured_within_leaf_sd_mean": round(float(np.sqrt(np.nanmean(
+            [np.nanvar(p["values"][:, :, :5], axis=2, ddof=1) for p in plants]))), 4),
+        "candidates_per_leaf": a.candidates,
+        "covariates": _covariates(train, plants),
     }
     pol = {}
     raw = {}
@@ -245,7 +307,11 @@ def run(args: list[str]) -> dict:
             res[f"{key}_at_half_fixed5_time_se"] = round(float(se[half, col]), 4)
             # the same sensor time as each fixed_K (K locations on every leaf)
             res[f"{key}_at_fixed_K_time"] = {
-                f"fixed_{k}": round(float(mean[min(k * n_leaves, n) - 1, col]), 4) for k in range(1, 5)}
+                f"fixed_{k}": round(float(mean[min(k * n_leaves, n) - 1, col]), 4) for k in range(1, 6)}
+            five = min(5 * n_leaves, n) - 1  # the same sensor time as the paper's policy: better error?
+            diff = stack[:, five, col] - raw["fixed_5"][:, col]  # paired: the same traces per run
+            res[f"{key}_at_fixed5_time_minus_fixed5"] = round(float(diff.mean()), 4)
+            res[f"{key}_at_fixed5_time_minus_fixed5_se"] = round(float(diff.std(ddof=1) / np.sqrt(diff.size)), 4)
         stops = {}
         for prec in PRECISIONS[name.split("_")[1]]:
             picks = []
@@ -264,4 +330,9 @@ def run(args: list[str]) -> dict:
     ov = np.array(overhead)
     out["decision_overhead_s"] = {"mean": round(float(ov.mean()), 5), "max": round(float(ov.max()), 5),
                                   "n": int(ov.size)}
+    if a.probe:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            out["probe_on_twin"] = _probe_on_twin(tmp)
     return out

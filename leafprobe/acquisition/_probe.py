@@ -100,12 +100,16 @@ class ProbeResult:
     policy: str = "fixed"
     decisions: int = 0
     stop_reason: str = ""
+    #: Adaptive: per decision, the policy's wall time plus the routing of the legs it needed, seconds.
+    overhead_s: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "policy": self.policy,
             "decisions": self.decisions,
             "stop_reason": self.stop_reason,
+            "overhead_s_mean": round(float(np.mean(self.overhead_s)), 4) if self.overhead_s else None,
+            "overhead_s_max": round(float(np.max(self.overhead_s)), 4) if self.overhead_s else None,
             "session": self.session,
             "measured": self.measured,
             "skipped_done": self.skipped_done,
@@ -378,6 +382,7 @@ def probe(
         policy="fixed" if adaptive is None else "adaptive",
         decisions=0 if outcome is None else outcome.decisions,
         stop_reason="" if outcome is None else outcome.stop_reason,
+        overhead_s=() if outcome is None else tuple(outcome.overhead_s),
     )
 
 
@@ -398,6 +403,14 @@ class _Visit:
     route: Route | None
     visits: dict[int, list[dict]]
     photos: int = 0
+    route_s: float = 0.0  # wall time spent routing (re-planning legs), seconds
+
+    def _timed_route(self, start_m: NDArray[np.float64], goal_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        t = time.perf_counter()
+        try:
+            return self.route(start_m, goal_m)
+        finally:
+            self.route_s += time.perf_counter() - t
 
     def arrive(self, target: dict) -> tuple["_LeafRun", str | None]:
         """Go to a leaf and down to its sensor pose: the planned (or routed) legs, photos, stereo
@@ -416,7 +429,7 @@ class _Visit:
             if ctx.on_axis(seg):
                 ctx.follow_axis_leg(seg)
             else:
-                _follow(self.rig, self.kin, seg, self.route, self.speed, lid)
+                _follow(self.rig, self.kin, seg, self._timed_route if self.route else None, self.speed, lid)
             if kind == "approach" and to_pose == "photo":
                 self.photos += ctx.photos()
                 flag = ctx.correct(stereo=self.stereo)
@@ -456,6 +469,7 @@ class _AdaptiveOutcome:
     photos: int
     decisions: int
     stop_reason: str
+    overhead_s: list[float]
 
 
 def _with_locations(target: dict, count: int, radius_m: float) -> dict:
@@ -542,7 +556,7 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
                         leaf_switch_s=policy.leaf_switch_s, leaf_ids=tuple(ids))
     done, elapsed = _measured_on_disk(v, ids, pos.shape[1], protocol, policy)
     earlier = sorted({ids[i] for (i, _), y in done.items() if np.isfinite(y)})
-    out = _AdaptiveOutcome([], earlier, {}, 0, 0, 0, "")
+    out = _AdaptiveOutcome([], earlier, {}, 0, 0, 0, "", [])
     total = int(np.isfinite(pos).all(-1).sum())
     ctx: _LeafRun | None = None
     cur = last = -1  # the leaf the head is on (-1: none) and its last location
@@ -553,20 +567,23 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
         at = pos[cur, last] if ctx is not None else v.kin.gimbal_centre(v.rig.cnc.get_position())
         t = time.perf_counter()
         d = decide(plan, li, lo, [done[q] for q in keys], elapsed_s=elapsed, at_m=at, at_leaf=cur)
+        decide_s = time.perf_counter() - t
         out.decisions += 1
         v.journal.record("decision", leaf_id=None if d.stop else ids[d.leaf], location=None if d.stop else d.location,
                          stop=d.stop, reason=d.reason, uncertainty=float(d.uncertainty), cost_s=round(d.cost_s, 3),
-                         elapsed_s=round(elapsed, 3), measured=len(keys),
-                         overhead_s=round(time.perf_counter() - t, 4))
+                         elapsed_s=round(elapsed, 3), measured=len(keys), overhead_s=round(decide_s, 4))
         if d.stop:
             out.stop_reason = d.reason
+            out.overhead_s.append(decide_s)
             break
+        v.route_s = 0.0
         if d.leaf != cur:
             if ctx is not None:
                 v.leave(ctx)
             ctx, flag = v.arrive(targets[d.leaf])
             cur = d.leaf
             if flag is not None:
+                out.overhead_s.append(decide_s + v.route_s)
                 out.flagged[ids[d.leaf]] = flag
                 done.update({(d.leaf, k): float("nan") for k in range(pos.shape[1])})
                 ctx, cur = None, -1
@@ -583,6 +600,7 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
             if ids[d.leaf] not in out.measured:
                 out.measured.append(ids[d.leaf])
         elapsed += d.cost_s
+        out.overhead_s.append(decide_s + v.route_s)  # the decision and the re-planned legs it needed
         if progress:
             progress(len(done), total)
     if ctx is not None:
@@ -882,10 +900,11 @@ def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, 
                              max_angle_deg=pp.sim_leaf_angle_deg)
     route = scan_router(scan, config.plan, rig_cfg)
     with open_rig(rig_cfg, twin=twin) as rig:
+        adaptive = config.probe.policy == "adaptive"
         result = probe(scan, rig, kinematics=rig_cfg.kinematics.to_kinematics(), protocol=protocol,
-                       locations=config.probe.locations, location_radius_m=config.probe.location_radius_m,
+                       locations=config.probe.candidates if adaptive else config.probe.locations, location_radius_m=config.probe.location_radius_m,
                        settle_s=config.probe.settle_s, speed_m_s=rig_cfg.speed_m_s, route=route,
                        leaves=leaves, clock=rig.clock, progress=progress, plan_params=config.plan,
                        stereo=config.probe.stereo, max_correction_m=config.probe.max_correction_m,
-                       adaptive=AdaptivePolicy.from_params(config.probe) if config.probe.policy == "adaptive" else None)
+                       adaptive=AdaptivePolicy.from_params(config.probe) if adaptive else None)
     return {"scan": str(scan.path), **result.to_dict()}

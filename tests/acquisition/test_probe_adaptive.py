@@ -47,7 +47,7 @@ def _traced(scan) -> list[tuple[int, int]]:
 
 def test_adaptive_probe_journals_each_decision_and_stops_at_the_budget(scan):
     targets = read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]
-    candidates = len(targets) * CFG.probe.locations  # a plan without locations: the centre and a circle
+    candidates = len(targets) * CFG.probe.candidates  # a plan without locations: the centre and a circle
     cfg = Config.model_validate({"probe": {**PROBE, "budget_s": 8 * 160.0}, "rig": RIG})
     result = run_probe(scan.path, cfg)
     assert result["policy"] == "adaptive" and "budget" in result["stop_reason"]

@@ -58,29 +58,37 @@ def test_bad_requests_are_refused():
 
 @pytest.mark.slow
 def test_named_leaves_represent_the_twin_plant_better_than_random_leaves():
-    """Twin plants (light histories, within-leaf gradients), each leaf measured at two locations by
-    the real trace model; truth = the leaf's noise-free stress ratio. Three devices."""
+    """16 twin plants of every kind (``generate_plant``: light histories, within-leaf gradients),
+    each leaf measured at the probe's 5 locations by the real trace model (pose errors included);
+    truth = the leaf's noise-free stress ratio averaged over a 3 x 3 grid of the leaf. Three devices
+    against every choice of three of the measured (reachable) leaves."""
+    from leafprobe.sim.plants import PLANT_KINDS, generate_plant
+
     proto = load_protocol("stress")
     rng = np.random.default_rng(17)
 
     def ratio(tr) -> float:
         return float(analyze_trace(tr, proto).parameters["stress_ratio"])
 
-    err_adv, err_rand = [], []
-    for _ in range(14):
-        phys = _leaf_physiology(8, rng)
-        truth = np.array([ratio(simulate_trace(p, proto, noise=0.0)) for p in phys])
+    uvs = ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (-0.5, 0.0), (0.0, -0.5))
+    grid = [(u, v) for u in (-0.75, 0.0, 0.75) for v in (-0.75, 0.0, 0.75)]
+    err_adv, err_rand, better = [], [], 0
+    for seed in range(2000, 2016):
+        plant = generate_plant(PLANT_KINDS[seed % len(PLANT_KINDS)], seed=seed, leaves=8)
+        phys = [lf.physiology for lf in plant.leaves]
+        truth = np.array([np.mean([ratio(simulate_trace(p, proto, location=uv, noise=0.0)) for uv in grid])
+                          for p in phys])
         measured = [[ratio(simulate_trace(p, proto, location=uv, rng=rng, gap_m=rng.uniform(0.001, 0.004),
-                                          angle_rad=rng.uniform(0, 0.3))) for uv in ((0.5, 0.0), (-0.5, 0.0))]
-                    for p in phys]
+                                          angle_rad=rng.uniform(0, 0.3))) for uv in uvs] for p in phys]
         M, B = truth.mean(), truth.std(ddof=1)
         chosen = truth[advise_placement(measured, 3).leaves]
-        err_adv.append((abs(chosen.mean() - M), abs(chosen.std(ddof=1) - B)))
-        subsets = np.array(list(itertools.combinations(range(8), 3)))
-        t = truth[subsets]
-        err_rand.append((np.abs(t.mean(1) - M).mean(), np.abs(t.std(1, ddof=1) - B).mean()))
+        err_adv.append((abs(chosen.mean() - M), abs(chosen.std(ddof=1) - B) / B))
+        t = truth[np.array(list(itertools.combinations(range(truth.size), 3)))]
+        err_rand.append((np.abs(t.mean(1) - M).mean(), (np.abs(t.std(1, ddof=1) - B) / B).mean()))
+        better += err_adv[-1][0] < err_rand[-1][0] and err_adv[-1][1] < err_rand[-1][1]
     adv, rnd = np.mean(err_adv, 0), np.mean(err_rand, 0)
     assert adv[0] < 0.5 * rnd[0] and adv[1] < 0.5 * rnd[1], (adv, rnd)
+    assert better >= 14, better  # and on (almost) every plant, not only on average
 
 
 def _analysed_scan(path):
