@@ -13,7 +13,10 @@ corruption and is reported. The probe holds its stage lock while it writes the j
 is one writer at a time.
 
 Steps of one leaf, in order: ``start`` (the leaf's visit begins), ``photo`` (photo saved),
-``trace`` (one location measured; repeated), ``done`` (the leaf is complete). Session events
+``trace`` (one location measured; repeated), ``done`` (the leaf is complete). Under the adaptive
+policy a ``decision`` (``leaf_id``/``location`` chosen, or ``stop``; ``reason``, ``uncertainty``,
+``cost_s``, ``elapsed_s``, ``measured``, ``overhead_s``) precedes every move, a leaf may be visited
+again (a new ``attempt``), and a location the stereo check rejects is ``location-skipped``. Session events
 (``leaf_id`` null): ``session-start``, ``session-end``, ``interrupted`` (with the error).
 """
 

@@ -70,7 +70,7 @@ from leafprobe.acquisition._plan_check import check_scan_plan
 from leafprobe.clock import Clock, RealClock
 from leafprobe.errors import InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
-from leafprobe.io import read_json
+from leafprobe.io import read_json, unfinished_leaves
 from leafprobe.locks import rig_lock
 from leafprobe.sampling import Prior
 from leafprobe.store import MEASUREMENTS, PLAN, Scan, open_scan, stage
@@ -605,6 +605,11 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
             progress(len(done), total)
     if ctx is not None:
         v.leave(ctx)
+    # the policy is done with every leaf it measured: a visit an earlier run left open is closed here
+    traced = {ids[i] for (i, _), y in done.items() if np.isfinite(y)}
+    for lid in unfinished_leaves(v.journal.events):
+        if lid in traced:
+            v.journal.record("done", leaf_id=lid, attempt=v.journal.attempts(lid), closed_by="policy")
     out.photos = v.photos
     return out
 

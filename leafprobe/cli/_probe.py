@@ -38,7 +38,8 @@ def probe(
     config: ConfigOption = None,
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
-    """Photograph and measure every planned leaf; an interrupted run resumes where it stopped."""
+    """Photograph and measure every planned leaf (or, with probe.policy = "adaptive", the leaves and
+    locations the sampling policy picks); an interrupted run resumes where it stopped."""
     from leafprobe.acquisition import run_probe
 
     cfg = get_config(config)
@@ -58,3 +59,5 @@ def probe(
         typer.echo(f"measured leaves {result['measured']} ({result['traces']} traces, {result['photos']} photos)"
                    + (f"; already done: {result['skipped_done']}" if result["skipped_done"] else "")
                    + (f"; unreachable: {result['unreachable']}" if result["unreachable"] else ""))
+        if result["policy"] == "adaptive":
+            typer.echo(f"adaptive policy: {result['decisions']} decisions; stopped: {result['stop_reason']}")

@@ -3,7 +3,6 @@ location measured twice, the plant stopped at the budget, a killed run resumed f
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -16,7 +15,7 @@ import pytest
 from leafprobe.acquisition import run_probe
 from leafprobe.acquisition._journal import Journal
 from leafprobe.config import Config
-from leafprobe.io import read_journal_events, read_json
+from leafprobe.io import read_journal_events, read_json, unfinished_leaves
 from leafprobe.planning import plan
 from leafprobe.store import MEASUREMENTS, PLAN, open_scan
 from leafprobe.testing import make_test_scan
@@ -56,7 +55,27 @@ def test_adaptive_probe_journals_each_decision_and_stops_at_the_budget(scan):
     assert len(traced) == len(set(traced)) == result["traces"] < candidates
     decisions = [e for e in events if e["step"] == "decision"]
     assert decisions[-1]["stop"] and len(decisions) == result["decisions"]
-    print(json.dumps([(e["leaf_id"], e["location"], e["reason"]) for e in decisions], indent=0))
+
+
+def test_adaptive_probe_stops_at_the_asked_precision(scan):
+    """Spread target, precision 0.01 (standard error of the between-leaf sd): the probe stops once
+    the journaled uncertainty is there, before the candidates or a budget run out; every planned
+    leaf got its first location before any leaf got a third (the policy's leaf choice: tests/sampling)."""
+    cfg = Config.model_validate({"probe": {**PROBE, "target": "spread", "precision": 0.004}, "rig": RIG})
+    result = run_probe(scan.path, cfg)
+    assert "reached the asked precision" in result["stop_reason"]
+    decisions = [e for e in read_journal_events(scan) if e["step"] == "decision"]
+    assert decisions[-1]["uncertainty"] <= 0.004 < decisions[-2]["uncertainty"]
+    traced = _traced(scan)
+    planned = [t["leaf_id"] for t in read_json(scan.get_fileset(PLAN).get_file("plan"))["targets"]]
+    assert len(traced) < len(planned) * CFG.probe.candidates
+    skipped = {e["leaf_id"] for e in read_journal_events(scan) if e["step"] == "skipped"}
+    reached = [lid for lid in planned if lid not in skipped]
+    assert {lid for lid, _ in traced} == set(reached)  # every reachable leaf measured
+    counts: dict[int, int] = {}
+    for n, (lid, _) in enumerate(traced):
+        counts[lid] = counts.get(lid, 0) + 1
+        assert counts[lid] < 3 or n >= len(reached), traced  # no third location before every leaf has one
 
 
 def _config_toml(path, budget_s: float):
@@ -114,3 +133,5 @@ def test_adaptive_probe_killed_mid_run_resumes_from_disk(scan, tmp_path):
     # the two runs together kept to the one budget (a restart from scratch would spend it again)
     assert resumed[-1]["stop"] and sum(cost[q] for q in after) <= budget_s
     assert len(after) >= 8
+    # the visit the kill interrupted is closed by the policy's stop: analyze will not flag it unfinished
+    assert unfinished_leaves(events) == sorted({e["leaf_id"] for e in events if e["step"] == "skipped"})

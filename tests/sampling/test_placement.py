@@ -62,7 +62,6 @@ def test_named_leaves_represent_the_twin_plant_better_than_random_leaves():
     each leaf measured at the probe's 5 locations by the real trace model (pose errors included);
     truth = the leaf's noise-free stress ratio averaged over a 3 x 3 grid of the leaf. Three devices
     against every choice of three of the measured (reachable) leaves."""
-
     proto = load_protocol("stress")
     rng = np.random.default_rng(17)
 
