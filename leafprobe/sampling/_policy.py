@@ -11,8 +11,10 @@ The expectation is preposterior: the leaf's posterior mean moves by N(0, v_i - v
 variance after one more value of variance σ_i²), integrated by Gauss-Hermite quadrature, and its
 variance drops to v_i'. So an unmeasured leaf is worth much (it may fall anywhere in the
 ranking), a leaf whose locations disagree (large σ_i) is worth another location, and a leaf
-whose locations agree is left early. On the chosen leaf the location is the candidate
-farthest from the ones already measured there (the leaf's centre first), ties broken by travel.
+whose locations agree is left early. On the chosen leaf the location keeps the measured points
+balanced around the leaf's centre (the centre first, then each point's opposite: a linear
+within-leaf gradient then averages out of the leaf's mean), then is the farthest from the ones
+already measured there, ties broken by travel.
 
 The plant stops when the target's uncertainty is at most ``precision`` (``spread``: the standard
 error of the between-leaf sd, in indicator units; ``ranking``: the expected fraction of leaf
@@ -200,13 +202,17 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
         cand = np.flatnonzero(available[i])
         p = pos[i, cand]
         meas = pos[i, done[i]]
+        centre = np.nanmean(pos[i], axis=0)
+        # balance first: the measured points' centroid stays on the leaf centre (a linear gradient
+        # across the leaf then averages out), then spread, then travel
+        imbalance = np.linalg.norm((meas - centre).sum(0) + (p - centre), axis=-1) / (len(meas) + 1)
         if meas.size:
             spread_score = np.linalg.norm(p[:, None] - meas[None], axis=-1).min(1)
         else:
-            centre = np.nanmean(pos[i], axis=0)
             spread_score = -np.linalg.norm(p - centre, axis=-1)
         t = np.zeros(cand.size) if at_m is None else np.linalg.norm(p - np.asarray(at_m, float), axis=-1) / plan.speed_m_s
-        best = np.lexsort((t, -np.round(spread_score, 6)))[0]
+        scale = max(float(np.nanmax(np.linalg.norm(pos[i] - centre, axis=-1))), 1e-9)
+        best = np.lexsort((t, -np.round(spread_score / scale, 3), np.round(imbalance / scale, 3)))[0]
         loc_choice[r] = cand[best]
         travel[r] = t[best] + (plan.leaf_switch_s if at_leaf is not None and i != at_leaf else 0.0)
     cost = plan.sensor_s + travel
