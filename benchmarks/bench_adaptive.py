@@ -1,6 +1,7 @@
 """Adaptive vs fixed sampling of a plant's leaves: sensor time to the same error.
 
-``python benchmarks/run.py adaptive --json [--plants 20] [--replicates 3] [--train 20] [--leaves 10] [--devices 3]``
+``python benchmarks/run.py adaptive --json [--plants 30] [--replicates 3] [--train 20] [--leaves 10] [--devices 3]
+[--candidates 9] [--no-probe]``
 
 Plants: twin plants (:func:`leafprobe.sim.plants.generate_plant`, kinds cycling through
 ``PLANT_KINDS``) with ``--leaves`` leaves each, whose physiology is the light histories of
@@ -9,8 +10,9 @@ have seeds 1000, 1001, ...; the prior (:class:`leafprobe.sampling.Prior`) is fit
 training plants (seeds 0 .. ``--train`` - 1) measured with the fixed policy.
 
 Candidates: on each leaf the probe's 5 locations, the centre and 4 points on a circle in the leaf
-plane (:func:`leafprobe.acquisition.location_offsets`) of half the leaf's radius (√(area/π));
-in the leaf model's normalised coordinates (0, 0), (±0.5, 0), (0, ±0.5).
+plane of half the leaf's radius (√(area/π)), in the leaf model's normalised coordinates (0, 0),
+(±0.5, 0), (0, ±0.5); with ``--candidates 9`` (the default, what ``probe.candidates`` offers the
+adaptive probe) also the 4 diagonals of that circle. The fixed policies measure the first 5.
 
 Measured values: **the real model and analysis**, no noise model: every (leaf, location,
 replicate) is a trace from :func:`leafprobe.fluorescence.simulate_trace` (protocol ``stress``,
@@ -35,7 +37,12 @@ adaptive policy the sensor time at which its mean error first reaches fixed_5's
 (``sensor_s_to_match_fixed5`` and its ratio to fixed_5's time), the error at half of fixed_5's
 sensor time and at each fixed_K's sensor time (same-time comparison), the stop rule's result at
 a few precisions, and the policy's overhead per decision (wall time of :func:`decide`; also the slowest of 5 decisions
-on a 30-leaf x 20-location plant with 300 values, ``decision_overhead_large_s``).
+on a 30-leaf x 20-location plant with 300 values, ``decision_overhead_large_s``); ``probe_on_twin``
+runs ``leafprobe probe`` with ``policy = "adaptive"`` on a small twin scan and reports each
+decision's wall time with the legs it re-routed. The within-leaf gradients of the twin
+(``truth_within_leaf_sd_mean``: noise-free sd over the 3 x 3 grid; ``measured_within_leaf_sd_mean``)
+and whether the leaf's height and orientation predict its indicator (``covariates``: within-plant
+linear fit on the training plants, R² on the held-out ones) are reported beside.
 
 ``placement``: on each held-out plant, :func:`leafprobe.sampling.advise_placement` with
 ``--devices`` leaves from the fixed-5 map (replicate 0), scored on the truth: error of the plant
@@ -58,15 +65,15 @@ PRECISIONS = {"spread": (0.005, 0.002, 0.001), "ranking": (0.02, 0.01, 0.005)}
 
 def _parse(args: list[str]) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="bench_adaptive")
-    ap.add_argument("--plants", type=int, default=20)
+    ap.add_argument("--plants", type=int, default=30)
     ap.add_argument("--replicates", type=int, default=3)
     ap.add_argument("--train", type=int, default=20)
     ap.add_argument("--leaves", type=int, default=10)
     ap.add_argument("--devices", type=int, default=3)
-    ap.add_argument("--candidates", type=int, default=5, help="candidate locations per leaf (5 .. 13) offered to "
+    ap.add_argument("--candidates", type=int, default=9, help="candidate locations per leaf (5 .. 9) offered to "
                     "the adaptive policy; the fixed policies measure the first 5")
-    ap.add_argument("--probe", action="store_true", help="also run the adaptive probe on a twin scan (overhead "
-                    "of each decision with its re-planned legs)")
+    ap.add_argument("--no-probe", dest="probe", action="store_false", help="skip the adaptive probe on a twin "
+                    "scan (overhead of each decision with its re-planned legs)")
     a = ap.parse_args(args)
     if not 5 <= a.candidates <= len(LOC_UV):
         ap.error(f"--candidates must lie in 5 .. {len(LOC_UV)}")
