@@ -19,8 +19,8 @@ __all__ = ["PhotoMetadata", "TraceMetadata", "JournalEvent", "JOURNAL_SCHEMA", "
 #: Version of the journal, carried by every ``session-start`` event.
 JOURNAL_SCHEMA = "leafprobe.journal/1"
 #: The steps a journal event may record.
-JOURNAL_STEPS = ("session-start", "start", "photo", "stereo", "surface", "trace", "skipped", "done", "interrupted",
-                 "session-end")
+JOURNAL_STEPS = ("session-start", "start", "photo", "stereo", "surface", "trace", "skipped", "location-skipped",
+                 "decision", "done", "interrupted", "session-end")
 
 
 class PhotoMetadata(Artifact):
@@ -76,6 +76,7 @@ class JournalEvent(Record):
     planned: list[int] | None = Field(None, description="session-start: the leaves to visit.")
     resumed: bool | None = Field(None, description="session-start: some leaves were done before.")
     protocol: str | None = Field(None, description="session-start: protocol name.")
+    policy: Literal["fixed", "adaptive"] | None = Field(None, description="session-start: the sampling policy.")
     file: str | None = Field(None, description="photo, stereo, trace: file id written.")
     location: int | None = Field(None, description="trace: location index.")
     corrections_mm: list[float | None] | None = Field(None, description="surface, skipped: stereo corrections per location, mm.")
@@ -84,6 +85,14 @@ class JournalEvent(Record):
     flag: str | None = Field(None, description="skipped: why (no_leaf_at_target, leaf_moved).")
     error: str | None = Field(None, description="interrupted: the error.")
     measured: list[int] | None = Field(None, description="session-end: the leaves measured in the session.")
+    stop: bool | None = Field(None, description="decision: the policy stops the plant here (leaf and location null).")
+    reason: str | None = Field(None, description="decision, location-skipped: why, in words.")
+    uncertainty: float | None = Field(None, description="decision: the target's uncertainty before the step (the target's units).")
+    cost_s: float | None = Field(None, ge=0, description="decision: expected sensor and travel time of the step, s.")
+    elapsed_s: float | None = Field(None, ge=0, description="decision: sensor and travel time spent so far, s.")
+    n_measured: int | None = Field(None, ge=0, description="decision: locations measured so far.")
+    overhead_s: float | None = Field(None, ge=0, description="decision: the policy's own computing time for it, s.")
+    closed_by: Literal["policy"] | None = Field(None, description="done: the visit was closed by the adaptive policy's stop.")
 
     def to_line(self) -> bytes:
         """The event as one JSON line (fields left at their default are not written)."""

@@ -12,7 +12,9 @@ Built by :func:`create_app` (never at import).
   for the selected leaf its values (rounded to what the sensor resolves), its photo (click for full
   size) and its traces against their own time stamps with the protocol's light phases shaded. A
   leaf without traces says why (unreachable and the planner's reason, measured off the leaf, a
-  probe that did not finish). The page opens on the first measured leaf.
+  probe that did not finish). The page opens on the first measured leaf. Beside the plant summary:
+  where N leaf-mounted sensors would best represent the plant, each leaf with its point and reason
+  (:func:`leafprobe.sampling.placement_advice`).
 
 Every request is checked before Dash sees it: its ``Host`` header must name this machine
 (``localhost``, ``127.0.0.1``, ``::1``) or the bound host, so a web page that re-binds its own DNS
@@ -30,6 +32,7 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 
 from leafprobe.errors import LeafprobeError
+from leafprobe.sampling import placement_advice
 from leafprobe.store import Database
 from leafprobe.viewer._data import COLOUR_KEYS, ScanView, load_db_summary, load_scan_view
 
@@ -292,6 +295,29 @@ def _first_leaf(view: ScanView, search: str | None) -> int | None:
     return first[0] if first else None
 
 
+def _advice_panel(view: ScanView, n_devices: Any) -> Any:
+    """Where ``n_devices`` leaf-mounted sensors best represent the plant (leaf, point, reason)."""
+    from dash import html
+
+    if not view.advice_rows:
+        return ""
+    try:
+        doc = placement_advice(view.advice_rows, int(n_devices or 0), scan_id=view.scan_id)
+    except (LeafprobeError, ValueError, TypeError) as err:
+        return html.P(str(err), id="advice-note", style={"color": "#a05000"})
+    items = [html.Li([html.A(f"leaf {lf['leaf_id']}", href=f"?scan={view.scan_id}&leaf={lf['leaf_id']}"),
+                      "" if lf["point_mm"] is None else " at (" + ", ".join(f"{c:.0f}" for c in lf["point_mm"])
+                      + ") mm", f": {lf['reason']}"]) for lf in doc["leaves"]]
+    return [html.P(f"{len(items)} sensors on these leaves reproduce the plant's mean "
+                   f"{_fmt(doc['chosen']['mean'])} (all leaves {_fmt(doc['plant']['mean'])}) and spread "
+                   f"{_fmt(doc['chosen']['between_leaf_sd'])} ({_fmt(doc['plant']['between_leaf_sd'])}):"),
+            html.Ul(items, id="advice-items")]
+
+
+#: Leaf-mounted sensors the scan page advises on at first.
+_ADVICE_DEVICES = 3
+
+
 def _scan_page(view: ScanView, scan_ids: list[str], leaf_id: int | None) -> Any:
     """The scan page, filled for ``view`` with ``leaf_id`` selected: one answer, no callback chain."""
     from dash import dcc, html
@@ -314,6 +340,11 @@ def _scan_page(view: ScanView, scan_ids: list[str], leaf_id: int | None) -> Any:
                        "not photoinhibition: read Fv/Fm next to it for photodamage.",
                        style={"fontSize": "small", "color": "#555"}),
                 html.Div(_plant_summary(view.plant), id="plant-summary", style={"marginTop": "8px"}),
+                html.Div(style={"marginTop": "8px"}, children=[
+                    html.Label("leaf-mounted sensors ", htmlFor="advice-devices"),
+                    dcc.Input(id="advice-devices", type="number", min=1, max=20, step=1, value=_ADVICE_DEVICES,
+                              style={"width": "50px"}),
+                    html.Div(_advice_panel(view, _ADVICE_DEVICES), id="placement-advice", style={"fontSize": "13px"})]),
                 html.Label("leaf"),
                 dcc.RadioItems(id="leaf-select", options=options, value=leaf_id,
                                labelStyle={"display": "inline-block", "marginRight": "8px"}),
@@ -440,6 +471,11 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
     )
     def _show_leaf(leaf_id: int | None, sid: str | None):
         return _leaf_panel(view_of(sid), leaf_id)
+
+    @app.callback(Output("placement-advice", "children"), Input("advice-devices", "value"),
+                  State("scan-select", "value"), prevent_initial_call=True)
+    def _show_advice(n_devices: Any, sid: str | None):
+        return _advice_panel(view_of(sid), n_devices)
 
     @app.callback(Output("leaf-photo", "style"), Input("leaf-photo", "n_clicks"), prevent_initial_call=True)
     def _photo_size(clicks: int | None):

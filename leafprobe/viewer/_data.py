@@ -76,6 +76,9 @@ class ScanView:
     missing: list[str] = field(default_factory=list)
     #: z of the pot rim, metres (leaf heights are given above it).
     base_z_m: float = -0.315
+    #: One row per analysed measurement for the placement advice
+    #: (:func:`leafprobe.sampling.placement_advice`): leaf, location, flags, point (mm), parameters.
+    advice_rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def measured(self) -> list[int]:
@@ -162,9 +165,15 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                     if spread is not None:
                         leaf.spreads[key] = spread
             leaf.flags += [f for f in entry.flags if f not in leaf.flags]
+        for m in analysis.measurements:
+            if m.leaf_id in view.leaves:
+                view.advice_rows.append({"leaf": m.leaf_id, "location": m.location_index, "file": m.file,
+                                         "flags": ";".join(m.flags),
+                                         **{k: v for k, v in m.parameters.items() if k in COLOUR_KEYS}})
     else:
         view.missing.append(f"analysis (run `leafprobe {PRODUCED_BY[ANALYSIS]}`)")
 
+    spots: dict[str, list[float]] = {}
     if scan.has_fileset(MEASUREMENTS):
         for f in scan.get_fileset(MEASUREMENTS).get_files():
             lid = f.get_metadata("leaf_id")
@@ -181,12 +190,16 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
                     leaf.traces.append({"location": md.location, **_trace_xy(data)})
                     if md.location_m is not None:  # the spot on the leaf, as the probe recorded it
                         leaf.locations_m.append(list(md.location_m))
+                        spots[f.filename] = list(md.location_m)
             except (LeafprobeError, ValueError, KeyError) as err:
                 logger.warning("skipping unreadable measurement %s: %s", f.path, err)
     else:
         view.missing.append(f"measurements (run `leafprobe {PRODUCED_BY[MEASUREMENTS]}`)")
     for leaf in view.leaves.values():
         leaf.traces.sort(key=lambda t: (t["location"] is None, t["location"]))
+    for row in view.advice_rows:  # the spot the probe recorded, else the leaf's centroid
+        where = spots.get(row.pop("file", None) or "", view.leaves[row["leaf"]].centroid_m)
+        row.update(zip(("x_mm", "y_mm", "z_mm"), (round(1000.0 * float(c), 1) for c in where)))
     base = read_scan_record(scan).scan_path or {}
     view.base_z_m = float(base.get("plant_base_z_m", view.base_z_m))
     _explain_unmeasured(scan, view)

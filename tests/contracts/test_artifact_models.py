@@ -114,8 +114,8 @@ def test_models_forbid_unknown_fields_on_write():
         Leaf(**LEAF, colour="green")
     with pytest.raises(ValidationError, match="step"):
         JournalEvent(time="t", session="s", leaf_id=None, step="teleported", attempt=1)
-    with pytest.raises(ValidationError, match="reason"):
-        JournalEvent(time="t", session="s", leaf_id=1, step="skipped", attempt=1, reason="why not")
+    with pytest.raises(ValidationError, match="because"):
+        JournalEvent(time="t", session="s", leaf_id=1, step="skipped", attempt=1, because="why not")
 
 
 def test_encode_writes_the_schema_first_and_nan_as_null():
