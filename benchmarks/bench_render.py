@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from leafprobe.acquisition import scan_views  # noqa: E402
 from leafprobe.config import Config  # noqa: E402
 from leafprobe.geometry import aim_angles  # noqa: E402
-from leafprobe.sim.twin import DigitalTwin  # noqa: E402
+from leafprobe.devices.factory import SimPlant, open_twin  # noqa: E402
 
 GOAL_S = 20.0
 
@@ -40,7 +40,7 @@ def run(args: list[str]) -> dict:
     a = p.parse_args(args)
     cfg = Config()
     t0 = time.perf_counter()
-    twin = DigitalTwin.from_config(cfg, plant=a.plant, seed=a.seed, scale=a.scale)
+    twin = open_twin(cfg, SimPlant(a.plant, seed=a.seed, scale=a.scale))
     renderer = twin.renderer
     renderer.threads = a.threads
     kin = twin.kinematics

@@ -547,7 +547,7 @@ def run_probe(scan_path: Any, config: Any, *, leaves: Sequence[int] | None = Non
 
 def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, fresh: bool,
                       progress: Callable[[int, int], None] | None) -> dict[str, Any]:
-    from leafprobe.devices.factory import open_rig
+    from leafprobe.devices.factory import SimPlant, open_rig
     from leafprobe.fluorescence import load_protocol
     from leafprobe.planning import scan_router
 
@@ -555,25 +555,21 @@ def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, 
     protocol = load_protocol(config.probe.protocol)
     if fresh and scan.has_fileset(MEASUREMENTS):
         scan.delete_fileset(MEASUREMENTS)
-    twin = None
+    sim_plant = None
     rig_cfg = config.rig
     if any(getattr(rig_cfg, d).backend == "sim" for d in ("camera", "ambit")):
-        from leafprobe.sim.twin import DigitalTwin
-
         plant = (scan.get_metadata("leafprobe") or {}).get("plant")
         if not plant:
             raise InputDataError(
                 f"scan '{scan.id}' was not taken on the simulated rig (no plant in its metadata); "
                 "configure a real rig (--config) to probe it"
             )
-        twin = DigitalTwin.from_config(config, plant=plant["kind"], seed=int(plant["seed"]),
-                                       leaves=plant.get("leaves"))
         pp = config.probe
-        if pp.sim_leaf_shift_m > 0 or pp.sim_leaf_angle_deg > 0:
-            twin.move_leaves(seed=pp.sim_movement_seed, max_shift_m=pp.sim_leaf_shift_m,
-                             max_angle_deg=pp.sim_leaf_angle_deg)
+        sim_plant = SimPlant(plant["kind"], seed=int(plant["seed"]), leaves=plant.get("leaves"),
+                             leaf_shift_m=pp.sim_leaf_shift_m, leaf_angle_deg=pp.sim_leaf_angle_deg,
+                             movement_seed=pp.sim_movement_seed)
     route = scan_router(scan, config.plan, rig_cfg)
-    with open_rig(rig_cfg, twin=twin) as rig:
+    with open_rig(config, plant=sim_plant) as rig:
         result = probe(scan, rig, kinematics=rig_cfg.kinematics.to_kinematics(), protocol=protocol,
                        locations=config.probe.locations, location_radius_m=config.probe.location_radius_m,
                        settle_s=config.probe.settle_s, speed_m_s=rig_cfg.speed_m_s, route=route,

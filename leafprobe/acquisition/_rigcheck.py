@@ -285,7 +285,7 @@ def run_rig_check(config: "Config", *, progress: Callable[[int, int], None] | No
     """
     from leafprobe.devices.factory import open_rig
 
-    return check_rig(open_rig(config.rig, fluorometer=True), config, progress=progress)
+    return check_rig(open_rig(config, fluorometer=True), config, progress=progress)
 
 
 # ----------------------------------------------------------------------------------- rcom

@@ -420,7 +420,7 @@ def acquire_scan(
     import shutil
     from pathlib import Path
 
-    from leafprobe.devices.factory import open_rig
+    from leafprobe.devices.factory import SimPlant, open_rig
     from leafprobe.errors import ConfigError, InputDataError, ScanExistsError
     from leafprobe.sim.plants import PLANT_KINDS
     from leafprobe.store import MARKER_FILE_NAME, Database, _db_temp_name
@@ -444,14 +444,10 @@ def acquire_scan(
             f"scan '{scan_path.name}' already exists in database '{scan_path.parent}'; choose another id "
             f"or delete '{scan_path}'"
         )
-    twin = None
     kind = plant or "pilea"
-    if simulated_camera:
-        from leafprobe.sim.twin import DigitalTwin
-
-        twin = DigitalTwin.from_config(config.model_copy(update={"scan": path}), plant=kind, seed=seed,
-                                       leaves=leaves, scale=scale, variation=variation)
-    rig = open_rig(config.rig, twin=twin, fluorometer=False)
+    rig = open_rig(config.model_copy(update={"scan": path}), fluorometer=False,
+                   plant=SimPlant(kind, seed=seed, leaves=leaves, scale=scale, variation=variation))
+    twin = rig.twin if simulated_camera else None
     db_dir = scan_path.parent
     new_dir = not db_dir.exists()
     new_db = not (db_dir / MARKER_FILE_NAME).is_file()

@@ -26,8 +26,9 @@ ambit          ``rcom``                  ``leafprobe.devices.ambit.rcom.RcomFluo
 
 Real backends are imported lazily and built with ``Cls.from_config(backend_config, rig_config)``;
 simulated ones get the shared :class:`~leafprobe.sim.twin.DigitalTwin` as well. The frontend is
-built with ``Frontend.from_config(backend, rig_config)``. When a simulated
-device needs a twin and none is given, a default one is made (``pilea``, seed 0).
+built with ``Frontend.from_config(backend, rig_config)``. :func:`open_twin` is the one place a
+twin is assembled (the plant of a :class:`SimPlant`, placed by the scan path); :func:`open_rig`
+calls it when a device is simulated and no twin is given (default plant: ``pilea``, seed 0).
 """
 
 from __future__ import annotations
@@ -35,14 +36,14 @@ from __future__ import annotations
 import importlib
 import logging
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.errors import ConfigError
 from leafprobe.geometry import CameraIntrinsics, HeadKinematics
 
 if TYPE_CHECKING:
-    from leafprobe.config import RigConfig
+    from leafprobe.config import Config, RigConfig
     from leafprobe.devices.ambit.frontend import Fluorometer
     from leafprobe.devices.camera.frontend import Camera
     from leafprobe.devices.cnc.frontend import CNC
@@ -51,8 +52,8 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Rig", "open_rig", "open_cnc", "open_gimbal", "open_camera", "open_fluorometer", "open_backend",
-           "frontend", "default_twin"]
+__all__ = ["Rig", "SimPlant", "open_rig", "open_twin", "open_cnc", "open_gimbal", "open_camera",
+           "open_fluorometer", "open_backend", "frontend"]
 
 _BACKENDS: dict[str, dict[str, tuple[str, str]]] = {
     "cnc": {
@@ -110,12 +111,81 @@ def _load(device: str, backend: str) -> type:
         raise ConfigError(f"{module_name} has no {cls_name}; rig.{device}.backend {backend!r} is unavailable") from None
 
 
-def default_twin(rig_config: "RigConfig", *, clock: Clock | None = None) -> "DigitalTwin":
-    """The twin simulated devices use when none is given: pilea, seed 0, default scan path."""
+@dataclass(frozen=True)
+class SimPlant:
+    """The simulated plant a digital twin shows (see :meth:`~leafprobe.sim.twin.DigitalTwin.from_config`).
+
+    Attributes
+    ----------
+    kind : str
+        Plant kind, one of :data:`leafprobe.sim.plants.PLANT_KINDS`.
+    seed : int
+        Seed of the plant and of the sensor noise.
+    leaves : int, optional
+        Leaf count (default: the kind's).
+    scale : float
+        Image scale of the simulated camera (intrinsics scaled with it), e.g. 0.5 for tests.
+    variation : bool, optional
+        Randomised lighting, noise and camera-pose error (default: per plant kind).
+    leaf_shift_m : float
+        Largest rigid shift of a leaf between scan and probe, metres (0: the plant as scanned).
+    leaf_angle_deg : float
+        Largest rigid rotation of a leaf between scan and probe, degrees.
+    movement_seed : int
+        Seed of that movement.
+    """
+
+    kind: str = "pilea"
+    seed: int = 0
+    leaves: int | None = None
+    scale: float = 1.0
+    variation: bool | None = None
+    leaf_shift_m: float = 0.0
+    leaf_angle_deg: float = 0.0
+    movement_seed: int = 0
+
+
+def open_twin(config: "Config | RigConfig", plant: SimPlant | None = None, *, clock: Clock | None = None,
+              position_source: Callable[[], Any] | None = None,
+              angles_source: Callable[[], tuple[float, float]] | None = None) -> "DigitalTwin":
+    """The digital twin the simulated devices share: the one place a twin is assembled.
+
+    Parameters
+    ----------
+    config : Config or RigConfig
+        The rig (kinematics, intrinsics) and the scan path, whose centre and base height place the
+        plant; a bare ``RigConfig`` places it on the default scan path.
+    plant : SimPlant, optional
+        The simulated plant (default: pilea, seed 0, as scanned).
+    clock : Clock, optional
+        The twin's clock (default: a new simulated clock).
+    position_source : callable, optional
+        ``() -> (3,)`` metres: where the CNC is, when it is not simulated in this process.
+    angles_source : callable, optional
+        ``() -> (pan, tilt)`` radians: where a real gimbal points.
+
+    Returns
+    -------
+    DigitalTwin
+
+    Raises
+    ------
+    ConfigError
+        Unknown plant kind, leaf count out of range, or image scale out of (0, 4].
+    """
     from leafprobe.config import Config
     from leafprobe.sim.twin import DigitalTwin
 
-    return DigitalTwin.from_config(Config(rig=rig_config), plant="pilea", seed=0, clock=clock)
+    if not isinstance(config, Config):
+        config = Config(rig=config)
+    plant = plant if plant is not None else SimPlant()
+    twin = DigitalTwin.from_config(config, plant=plant.kind, seed=plant.seed, leaves=plant.leaves, clock=clock,
+                                   scale=plant.scale, variation=plant.variation,
+                                   position_source=position_source, angles_source=angles_source)
+    if plant.leaf_shift_m > 0 or plant.leaf_angle_deg > 0:
+        twin.move_leaves(seed=plant.movement_seed, max_shift_m=plant.leaf_shift_m,
+                         max_angle_deg=plant.leaf_angle_deg)
+    return twin
 
 
 def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> Any:
@@ -131,7 +201,7 @@ def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | N
     cls = _load(device, backend_config.backend)
     if backend_config.backend == "sim":
         if twin is None and device in ("camera", "ambit"):
-            twin = default_twin(rig_config)
+            twin = open_twin(rig_config)
         return cls.from_config(backend_config, rig_config, twin=twin)
     return cls.from_config(backend_config, rig_config)
 
@@ -241,26 +311,37 @@ class Rig:
         self.close()
 
 
-def open_rig(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None, fluorometer: bool = True) -> Rig:
-    """Build every device of the rig (not yet connected; use ``with open_rig(...) as rig``).
+def open_rig(config: "Config | RigConfig", *, plant: SimPlant | None = None, twin: "DigitalTwin | None" = None,
+             fluorometer: bool = True) -> Rig:
+    """Build the rig and, when a device is simulated, its digital twin (not yet connected; use
+    ``with open_rig(...) as rig``). The one function that assembles a rig.
 
     Parameters
     ----------
-    rig_config : RigConfig
+    config : Config or RigConfig
+        The rig's devices; with a whole ``Config`` the twin's plant stands at the scan path's
+        centre.
+    plant : SimPlant, optional
+        The simulated plant of the twin (default: pilea, seed 0); see :func:`open_twin`.
     twin : DigitalTwin, optional
-        Shared by the simulated devices; default: :func:`default_twin` when any device is
-        simulated.
+        A twin already built, shared by the simulated devices instead of a new one.
     fluorometer : bool
         Also open the fluorescence sensor (``ambit``).
+
+    Returns
+    -------
+    Rig
+        ``rig.twin`` is the twin, ``None`` when no device is simulated.
 
     Raises
     ------
     ConfigError
-        A backend is unknown or its driver is not installed.
+        A backend is unknown or its driver is not installed; a bad plant (see :func:`open_twin`).
     """
+    rig_config = getattr(config, "rig", config)
     devices = ("cnc", "gimbal", "camera") + (("ambit",) if fluorometer else ())
     if twin is None and any(getattr(rig_config, d).backend == "sim" for d in devices):
-        twin = default_twin(rig_config)
+        twin = open_twin(config, plant)
     cnc = open_cnc(rig_config, twin=twin)
     gimbal = open_gimbal(rig_config, twin=twin)
     camera = open_camera(rig_config, twin=twin)

@@ -219,15 +219,13 @@ def gimbal_node_openers(config: Config, *, gimbal: str = "sim", camera: str = "s
     twin = None
     current: dict[str, Any] = {}  # the gimbal device the node has open now (the guard reopens it)
     if "sim" in (gimbal, camera, fluorometer):
-        from leafprobe.sim.twin import DigitalTwin
-
         source = RcomPositionSource(cnc_topic, registry, token=token)
         devices.closers.append(source.close)
         # behind a real gimbal (--allow-sim), the simulated camera and sensor look where it points
         angles = (lambda: current["gimbal"].get_position()) if gimbal != "sim" else None
-        twin = DigitalTwin.from_config(config.model_copy(update={"rig": rig}), plant=plant, seed=plant_seed,
-                                       leaves=leaves, scale=image_scale, clock=_sim_clock(sim_speedup),
-                                       position_source=source, angles_source=angles)
+        twin = factory.open_twin(config.model_copy(update={"rig": rig}),
+                                 factory.SimPlant(plant, seed=plant_seed, leaves=leaves, scale=image_scale),
+                                 clock=_sim_clock(sim_speedup), position_source=source, angles_source=angles)
 
     def open_gimbal() -> Any:
         current["gimbal"] = factory.open_gimbal(rig, twin=twin)

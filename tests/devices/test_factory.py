@@ -31,3 +31,29 @@ def test_sim_cnc_uses_the_rig_config():
     assert cnc.speed_m_s == 0.02 and cnc.workspace.x_m == (0.0, 0.5)
     with cnc:  # the simulated machine reaches the configured workspace
         assert cnc.workspace.x_m == (0.0, 0.5) and cnc.max_speed_m_s == 0.2
+
+
+def test_open_rig_assembles_the_twin_of_the_plant_asked_for():
+    """The one rig builder places the asked plant on the configured scan path and moves its leaves."""
+    import numpy as np
+
+    from leafprobe.devices.factory import SimPlant, open_twin
+
+    cfg = Config.model_validate({"scan": {"center_m": [0.4, 0.35]}})
+    rig = open_rig(cfg, plant=SimPlant("chenopodium", seed=3, leaves=5, scale=0.25), fluorometer=False)
+    plant = rig.twin.plant
+    assert plant.kind == "chenopodium" and len(plant.leaves) == 5
+    assert rig.camera.backend.twin is rig.twin and rig.twin.intrinsics.width == round(cfg.rig.intrinsics.width * 0.25)
+    assert np.allclose(plant.center_m, [0.4, 0.35])
+    still = open_twin(cfg, SimPlant("chenopodium", seed=3, leaves=5))
+    moved = open_twin(cfg, SimPlant("chenopodium", seed=3, leaves=5, leaf_shift_m=0.01, movement_seed=1))
+    assert np.array_equal(still.plant.mesh.vertices, plant.mesh.vertices)
+    assert not np.array_equal(moved.plant.mesh.vertices, still.plant.mesh.vertices)
+
+
+def test_a_real_rig_has_no_twin():
+    cfg = Config.model_validate({"rig": {"cnc": {"backend": "serial", "port": "loop://"},
+                                         "gimbal": {"backend": "serial", "port": "loop://"},
+                                         "camera": {"backend": "rcom", "topic": "camera"}}})
+    rig = open_rig(cfg, fluorometer=False)
+    assert rig.twin is None
