@@ -13,7 +13,7 @@ plane (:func:`leafprobe.acquisition.location_offsets`) of half the leaf's radius
 in the leaf model's normalised coordinates (0, 0), (±0.5, 0), (0, ±0.5).
 
 Measured values: **the real model and analysis**, no noise model: every (leaf, location,
-replicate) is a trace from :func:`leafprobe.fluorescence.simulate_trace` (protocol ``stress``,
+replicate) is a trace from :func:`leafprobe.sim.leaf_model.simulate_trace` (protocol ``stress``,
 nominal sensor noise, gap drawn in 1-4 mm and angle in 0-0.3 rad like the probe's pose errors)
 analysed by :func:`leafprobe.fluorescence.analyze_trace`; the indicator is the stress ratio.
 All policies of one replicate draw the same traces. Truth: each leaf's noise-free stress ratio
@@ -68,7 +68,8 @@ def _parse(args: list[str]) -> argparse.Namespace:
 def make_plant(seed: int, n_leaves: int, replicates: int, protocol) -> dict:
     """A twin plant: candidate positions (L, 5, 3) m, truth (L,), values (R, L, 5)."""
     from leafprobe.acquisition._probe import location_offsets
-    from leafprobe.fluorescence import analyze_trace, simulate_trace
+    from leafprobe.fluorescence import analyze_trace
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.plants import PLANT_KINDS, generate_plant
 
     kind = PLANT_KINDS[seed % len(PLANT_KINDS)]

@@ -33,7 +33,8 @@ def _parse(args: list[str]) -> argparse.Namespace:
 
 
 def run(args: list[str]) -> dict:
-    from leafprobe.fluorescence import analyze_trace, fit_light_curve, load_protocol, simulate_trace
+    from leafprobe.fluorescence import analyze_trace, fit_light_curve, load_protocol
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.leaf_model import simulate_states, true_parameters
     from leafprobe.sim.physiology import sample_leaf_physiology
 

@@ -52,7 +52,8 @@ def _parse(args: list[str]) -> argparse.Namespace:
 
 def measure(histories, n_leaves: int, seed: int, protocol) -> list[dict]:
     """One stress-v2 trace per leaf: measured scalars, ground truth and the trace."""
-    from leafprobe.fluorescence import analyze_trace, simulate_trace
+    from leafprobe.fluorescence import analyze_trace
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.physiology import sample_leaf_physiology
 
     rng = np.random.default_rng(np.random.SeedSequence([seed, 14]))
@@ -125,7 +126,8 @@ def classifier(rows: list[dict], codes: np.ndarray | None) -> dict:
 
 
 def _dark_adapted(seeds, n_leaves: int) -> dict:
-    from leafprobe.fluorescence import analyze_trace, load_protocol, simulate_trace
+    from leafprobe.fluorescence import analyze_trace, load_protocol
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.leaf_model import run_history
     from leafprobe.sim.physiology import sample_leaf_physiology
 

@@ -539,6 +539,8 @@ def load_config(path: str | Path | None = None, *, cwd: str | Path | None = None
     path : str or Path, optional
         A TOML file. If omitted, ``./leafprobe.toml`` (in ``cwd``) is used when present, else the
         defaults.
+    cwd : str or Path, optional
+        Folder searched for ``leafprobe.toml`` when ``path`` is not given (default: the current one).
 
     Raises
     ------

@@ -63,6 +63,13 @@ class ScanLockedError(StoreError):
 
     ``holder`` is what the lock file says about its holder: ``pid``, ``host``, ``since`` (ISO
     8601 UTC) and ``command``, or None when unknown.
+
+    Parameters
+    ----------
+    message : str
+        What is locked and how to fix it.
+    holder : dict, optional
+        What the lock file says about its holder (pid, host, command, since).
     """
 
     def __init__(self, message: str, *, holder: dict | None = None) -> None:
@@ -83,7 +90,15 @@ class DeviceTimeoutError(DeviceError, TimeoutError):
 
 
 class FirmwareError(DeviceError):
-    """The firmware answered with an error code."""
+    """The firmware answered with an error code.
+
+    Parameters
+    ----------
+    message : str
+        What went wrong and how to fix it.
+    code : int, optional
+        The firmware's error code.
+    """
 
     def __init__(self, message: str, *, code: int | None = None) -> None:
         super().__init__(message)

@@ -47,13 +47,27 @@ __all__ = [
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64] | float:
-    """Wrap angles (radians) to [-pi, pi)."""
+    """Wrap angles (radians) to [-pi, pi).
+
+    Parameters
+    ----------
+    angle : float or array_like
+        Angle(s), radians.
+    """
     a = (np.asarray(angle, dtype=float) + np.pi) % (2 * np.pi) - np.pi
     return float(a) if a.ndim == 0 else a
 
 
 def shortest_delta(current: float, target: float) -> float:
-    """Signed rotation (radians, in [-pi, pi)) that takes ``current`` to ``target`` the short way."""
+    """Signed rotation (radians, in [-pi, pi)) that takes ``current`` to ``target`` the short way.
+
+    Parameters
+    ----------
+    current : float
+        Current angle, radians.
+    target : float
+        Wanted angle, radians.
+    """
     return float(wrap_angle(target - current))
 
 
@@ -83,6 +97,13 @@ def aim_angles(origin: ArrayLike, target: ArrayLike) -> tuple[float, float]:
     centre) do not change these angles, so ``origin`` is the gimbal centre.
 
     At a target straight above or below (gimbal lock) the pan is returned as 0.
+
+    Parameters
+    ----------
+    origin : array_like
+        (3,) where the boresight starts, world frame, metres.
+    target : array_like
+        (3,) the point to look at, world frame, metres.
     """
     d = np.asarray(target, dtype=float) - np.asarray(origin, dtype=float)
     horizontal = float(np.hypot(d[0], d[1]))
@@ -97,6 +118,15 @@ def rotation_from_boresight(pan: float, tilt: float, roll: float = 0.0) -> NDArr
     The camera's x axis (image right) stays horizontal, ``(sin pan, -cos pan, 0)``, unless
     ``roll`` (radians, about the optical axis, positive turns image right towards image down) is
     given; y (image down) completes the right-handed frame.
+
+    Parameters
+    ----------
+    pan : float
+        World pan, radians.
+    tilt : float
+        World tilt, radians.
+    roll : float
+        Roll about the boresight, radians.
     """
     u = boresight(pan, tilt)
     right = np.array([np.sin(pan), -np.cos(pan), 0.0])
@@ -112,6 +142,29 @@ class CameraIntrinsics:
     """Pinhole camera with OpenCV radial-tangential distortion (COLMAP model ``OPENCV``).
 
     Attributes are in pixels; distortion coefficients are unitless.
+
+    Parameters
+    ----------
+    width : int
+        Image width, pixels.
+    height : int
+        Image height, pixels.
+    fx : float
+        Focal length along x, pixels.
+    fy : float
+        Focal length along y, pixels.
+    cx : float
+        Principal point x, pixels.
+    cy : float
+        Principal point y, pixels.
+    k1 : float
+        First radial distortion coefficient.
+    k2 : float
+        Second radial distortion coefficient.
+    p1 : float
+        First tangential distortion coefficient.
+    p2 : float
+        Second tangential distortion coefficient.
     """
 
     width: int
@@ -186,7 +239,7 @@ class CameraIntrinsics:
 class CameraPose:
     """A camera's extrinsics, world-to-camera (OpenCV/COLMAP), metres.
 
-    Attributes
+    Parameters
     ----------
     rotation : (3, 3) ndarray
         World-to-camera rotation R.
@@ -258,7 +311,7 @@ class CameraPose:
 class HeadKinematics:
     """Kinematic model of the pan/tilt head: from CNC position and reported angles to world poses.
 
-    Attributes
+    Parameters
     ----------
     mount_offset_m : (3,) tuple of float
         Gimbal centre minus CNC position, world frame, metres.
@@ -337,7 +390,17 @@ class HeadKinematics:
 
 @dataclass(frozen=True)
 class Workspace:
-    """Axis-aligned CNC workspace, metres: ``(min, max)`` per axis."""
+    """Axis-aligned CNC workspace, metres: ``(min, max)`` per axis.
+
+    Parameters
+    ----------
+    x_m : (float, float)
+        x range (min, max), metres.
+    y_m : (float, float)
+        y range (min, max), metres.
+    z_m : (float, float)
+        z range (min, max), metres.
+    """
 
     x_m: tuple[float, float] = (0.0, 0.75)
     y_m: tuple[float, float] = (0.0, 0.75)

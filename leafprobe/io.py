@@ -53,13 +53,25 @@ __all__ = [
 
 
 def encode_json(data: Any) -> bytes:
-    """JSON bytes (UTF-8, indented, numpy values converted)."""
+    """JSON bytes (UTF-8, indented, numpy values converted).
+
+    Parameters
+    ----------
+    data : object
+        A JSON-able value (numpy arrays and scalars are converted).
+    """
 
     return json.dumps(data, indent=2, default=json_default).encode("utf-8")
 
 
 def read_json(file: File) -> Any:
-    """The JSON value of a store file; InputDataError naming the file when it is not JSON."""
+    """The JSON value of a store file; InputDataError naming the file when it is not JSON.
+
+    Parameters
+    ----------
+    file : File
+        A store file holding JSON.
+    """
     try:
         return json.loads(file.read_raw())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
@@ -67,7 +79,15 @@ def read_json(file: File) -> Any:
 
 
 def decode_image(data: bytes, *, name: str = "image") -> NDArray[np.uint8]:
-    """Decode JPEG/PNG bytes to (H, W, 3) uint8 RGB."""
+    """Decode JPEG/PNG bytes to (H, W, 3) uint8 RGB.
+
+    Parameters
+    ----------
+    data : bytes
+        JPEG or PNG bytes.
+    name : str
+        What the bytes are, for the error message.
+    """
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -79,12 +99,26 @@ def decode_image(data: bytes, *, name: str = "image") -> NDArray[np.uint8]:
 
 
 def read_image(file: File) -> NDArray[np.uint8]:
-    """Read an image file of the store as (H, W, 3) uint8 RGB."""
+    """Read an image file of the store as (H, W, 3) uint8 RGB.
+
+    Parameters
+    ----------
+    file : File
+        A store file holding a JPEG or PNG.
+    """
     return decode_image(file.read_raw(), name=str(file.path))
 
 
 def encode_jpeg(image: ArrayLike, quality: int = 92) -> bytes:
-    """JPEG bytes of an (H, W, 3) uint8 RGB image (or (H, W) grey) at ``quality`` (1-100)."""
+    """JPEG bytes of an (H, W, 3) uint8 RGB image (or (H, W) grey) at ``quality`` (1-100).
+
+    Parameters
+    ----------
+    image : array_like
+        (H, W, 3) uint8 RGB or (H, W) grey.
+    quality : int
+        JPEG quality, 1 to 100.
+    """
     from PIL import Image
 
     buf = io.BytesIO()
@@ -93,7 +127,13 @@ def encode_jpeg(image: ArrayLike, quality: int = 92) -> bytes:
 
 
 def encode_png(image: ArrayLike) -> bytes:
-    """PNG bytes of an RGB image, a grey image, or a boolean mask (stored as 0/255)."""
+    """PNG bytes of an RGB image, a grey image, or a boolean mask (stored as 0/255).
+
+    Parameters
+    ----------
+    image : array_like
+        (H, W, 3) uint8 RGB, (H, W) uint8 grey, or (H, W) bool.
+    """
     from PIL import Image
 
     arr = np.asarray(image)
@@ -105,7 +145,13 @@ def encode_png(image: ArrayLike) -> bytes:
 
 
 def read_mask(file: File) -> NDArray[np.bool_]:
-    """Read a mask PNG as (H, W) bool (pixels >= 128 are foreground)."""
+    """Read a mask PNG as (H, W) bool (pixels >= 128 are foreground).
+
+    Parameters
+    ----------
+    file : File
+        A store file holding a PNG mask.
+    """
     from PIL import Image
 
     with Image.open(io.BytesIO(file.read_raw())) as im:
@@ -124,6 +170,8 @@ def encode_point_cloud(points: ArrayLike, normals: ArrayLike | None = None,
         Unit normals (unitless, not scaled).
     properties : dict of str to (N,) array_like, optional
         Extra per-point properties (e.g. ``label``, ``instance``), written with their dtype.
+    binary : bool
+        Binary little-endian PLY (else ASCII).
     """
     from plyfile import PlyData, PlyElement
 
@@ -154,6 +202,13 @@ def decode_point_cloud(data: bytes, *, name: str = "point cloud") -> dict[str, N
 
     A file without ``comment units mm`` is assumed to be in mm too (ROMI's convention); a
     ``comment units m`` header is honoured.
+
+    Parameters
+    ----------
+    data : bytes
+        PLY bytes (millimetres or metres, by their ``units`` comment).
+    name : str
+        What the bytes are, for the error message.
     """
     import tempfile
 
@@ -183,7 +238,13 @@ def decode_point_cloud(data: bytes, *, name: str = "point cloud") -> dict[str, N
 
 
 def read_point_cloud(file: File) -> dict[str, NDArray]:
-    """Read a PLY point cloud of the store (see :func:`decode_point_cloud`)."""
+    """Read a PLY point cloud of the store (see :func:`decode_point_cloud`).
+
+    Parameters
+    ----------
+    file : File
+        A store file holding a PLY.
+    """
     return decode_point_cloud(file.read_raw(), name=str(file.path))
 
 
@@ -198,6 +259,13 @@ def parse_journal(scan: Scan, data: bytes) -> tuple[list[dict[str, Any]], int]:
 
     A last line without its newline is an interrupted append: it is left out (with a warning). A
     complete line that is not a JSON event is corruption.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan whose journal it is (named in errors).
+    data : bytes
+        The journal file's bytes.
     """
     body, sep, torn = data.rpartition(b"\n")
     if not sep:
@@ -225,6 +293,11 @@ def read_journal_events(scan: Scan) -> list[dict[str, Any]]:
     """Every complete event of the scan's probe journal (none if there is no journal).
 
     The journal is written by :class:`leafprobe.acquisition.Journal` (append-only JSON lines).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
     """
     if not scan.has_fileset(MEASUREMENTS):
         return []
@@ -235,7 +308,13 @@ def read_journal_events(scan: Scan) -> list[dict[str, Any]]:
 
 
 def unfinished_leaves(events: list[dict[str, Any]]) -> list[int]:
-    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there)."""
+    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there).
+
+    Parameters
+    ----------
+    events : list of dict
+        Journal events, in order (:func:`read_journal_events`).
+    """
     state: dict[int, bool] = {}
     for e in events:
         leaf = e.get("leaf_id")

@@ -46,7 +46,8 @@ _POLL_S = 0.05
 
 def state_dir() -> Path:
     """leafprobe's machine-wide state folder: ``$LEAFPROBE_STATE_DIR``, else ``$XDG_CACHE_HOME/leafprobe``,
-    else ``~/.cache/leafprobe``."""
+    else ``~/.cache/leafprobe``.
+    """
     env = os.environ.get(STATE_DIR_ENV)
     if env:
         return Path(env)
@@ -62,7 +63,13 @@ def _describe(info: dict[str, Any] | None) -> str:
 
 
 def holder_of(path: Path) -> dict[str, Any] | None:
-    """What the lock file at ``path`` says about its holder (None if free or unreadable)."""
+    """What the lock file at ``path`` says about its holder (None if free or unreadable).
+
+    Parameters
+    ----------
+    path : Path
+        A lock file.
+    """
     try:
         text = Path(path).read_text(encoding="utf-8")
         return json.loads(text) if text.strip() else None
@@ -143,6 +150,11 @@ def rig_key(rig_config: Any) -> str | None:
 
     ``serial:<port>`` (a ``/dev`` path with its links resolved, so ``/dev/serial/by-id/...`` and
     ``/dev/ttyACM0`` are the same robot) or ``rcom:<registry>/<topic>``.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig.
     """
     cnc = rig_config.cnc
     if cnc.backend == "serial":
@@ -156,6 +168,13 @@ def rig_key(rig_config: Any) -> str | None:
 @contextlib.contextmanager
 def rig_lock(rig_config: Any, *, command: str = "probe") -> Iterator[str | None]:
     """Hold the robot of ``rig_config`` for the block (no-op for a simulated CNC).
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig whose robot is held.
+    command : str
+        The command that holds it, recorded in the lock file.
 
     Yields
     ------

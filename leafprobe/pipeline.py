@@ -45,7 +45,7 @@ PROVENANCE_KEY = "leafprobe_stages"
 class Stage:
     """One stage of the pipeline.
 
-    Attributes
+    Parameters
     ----------
     name : str
         The stage (and its sub-command).
@@ -110,7 +110,17 @@ def _provenance(scan: Any, stage: Stage, config: Config) -> dict[str, Any]:
 
 def stage_status(scan: Any, stage: str, config: Config) -> str:
     """Whether ``stage`` of ``scan`` is ``"up to date"``, ``"stale"`` (outputs made from other
-    parameters or inputs, or rewritten since) or ``"missing"`` (no output)."""
+    parameters or inputs, or rewritten since) or ``"missing"`` (no output).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    stage : str
+        A stage name of :data:`STAGES`.
+    config : Config
+        The configuration the stage would run with.
+    """
     st = _BY_NAME[stage]
     if not all(scan.has_fileset(fs) for fs in st.outputs):
         return "missing"

@@ -102,6 +102,7 @@ __all__ = [
     "scan_summary",
     "list_scan_summaries",
     "check_name",
+    "db_temp_name",
     "stage",
     "MARKER_FILE_NAME",
     "IMAGES",
@@ -172,6 +173,13 @@ def _check_id(kind: str, value: Any) -> str:
 
 def check_name(value: Any, kind: str = "file name") -> str:
     """A file name that stays inside its folder: no separator, not ``.``/``..``, no leading ``.``.
+
+    Parameters
+    ----------
+    value : object
+        The name to check.
+    kind : str
+        What it names, for the error message.
 
     Raises
     ------
@@ -440,8 +448,16 @@ def _validate_index(data: Any, where: str) -> dict:
 _DB_TEMP_RE = re.compile(r"^\.(create|import|trash)-(?P<scan>.+)-(?P<host>[^-]+)-(?P<pid>\d+)-[0-9a-f]{8}$")
 
 
-def _db_temp_name(kind: str, scan_id: str) -> str:
-    """A hidden folder of the database for a scan being created, imported or deleted by this process."""
+def db_temp_name(kind: str, scan_id: str) -> str:
+    """A hidden folder of the database for a scan being created, imported or deleted by this process.
+
+    Parameters
+    ----------
+    kind : str
+        ``"create"``, ``"import"`` or ``"trash"``.
+    scan_id : str
+        The scan.
+    """
     host = re.sub(r"[^A-Za-z0-9_.]", "_", socket.gethostname()) or "host"
     return f".{kind}-{scan_id}-{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
@@ -563,7 +579,7 @@ class Database:
                 f"scan '{scan_id}' already exists in database '{self.path}'; choose another id or delete '{path}'"
             )
         self.clean_leftovers()
-        staging = self.path / _db_temp_name("create", scan_id)
+        staging = self.path / db_temp_name("create", scan_id)
         try:
             _mkdirs(staging / _METADATA_DIR)
             _write_json_atomic(staging / _METADATA_DIR / "metadata.json", dict(metadata or {}))
@@ -582,7 +598,7 @@ class Database:
         """Delete a scan folder and everything in it (renamed away first, so it vanishes at once)."""
         scan = self.get_scan(scan_id)
         with scan.lock():
-            trash = self.path / _db_temp_name("trash", scan_id)
+            trash = self.path / db_temp_name("trash", scan_id)
             os.rename(scan.path, trash)
             _fsync_dir(self.path)
         shutil.rmtree(trash, ignore_errors=True)
@@ -609,7 +625,15 @@ class Database:
 
 # --------------------------------------------------------------------------------------- scan
 class Scan:
-    """One scan: a folder of filesets plus metadata. Obtain it from :class:`Database`."""
+    """One scan: a folder of filesets plus metadata. Obtain it from :class:`Database`.
+
+    Parameters
+    ----------
+    db : Database
+        The database.
+    scan_id : str
+        The scan's id (its folder name).
+    """
 
     def __init__(self, db: Database, scan_id: str) -> None:
         self.db = db
@@ -1048,7 +1072,17 @@ class _Transaction:
 
 
 class Fileset:
-    """A named group of files in a scan (read side)."""
+    """A named group of files in a scan (read side).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    fileset_id : str
+        The fileset's id.
+    entries : list of dict
+        Its files' entries from ``files.json``.
+    """
 
     def __init__(self, scan: Scan, fileset_id: str, entries: list[dict]) -> None:
         self.scan = scan
@@ -1091,7 +1125,19 @@ class Fileset:
 
 
 class File:
-    """One file of a fileset (read side): bytes and metadata."""
+    """One file of a fileset (read side): bytes and metadata.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    fileset_id : str
+        The fileset's id.
+    file_id : str
+        The file's id in the fileset.
+    filename : str
+        Its name on disk.
+    """
 
     def __init__(self, scan: Scan, fileset_id: str, file_id: str, filename: str) -> None:
         self.scan = scan
@@ -1138,7 +1184,17 @@ class File:
 
 
 class FilesetWriter:
-    """Collects a fileset's files and metadata in a staging folder (see :meth:`Scan.write_filesets`)."""
+    """Collects a fileset's files and metadata in a staging folder (see :meth:`Scan.write_filesets`).
+
+    Parameters
+    ----------
+    fileset_id : str
+        The fileset's id.
+    staging : Path
+        The staging folder written to.
+    metadata : dict, optional
+        The fileset's metadata.
+    """
 
     def __init__(self, fileset_id: str, staging: Path, metadata: dict | None) -> None:
         self.fileset_id = fileset_id
@@ -1180,6 +1236,11 @@ def stage(name: str) -> Callable[[F], F]:
 
     A second run of the same stage on the same scan fails at once with
     :class:`~leafprobe.errors.ScanLockedError` naming the running one (pid, host, since).
+
+    Parameters
+    ----------
+    name : str
+        The stage's name (the lock's name).
     """
 
     def decorate(fn: F) -> F:
@@ -1198,6 +1259,13 @@ def open_scan(scan_path: str | Path, *, create: bool = False) -> Scan:
 
     With ``create=True`` the database is created if needed and the scan must not exist yet.
     Opening finishes a commit a crash interrupted and cleans its leftovers (:meth:`Scan.recover`).
+
+    Parameters
+    ----------
+    scan_path : str or Path
+        ``DB/SCAN_ID``.
+    create : bool
+        Create the scan (and the database) if missing.
 
     Raises
     ------
@@ -1321,7 +1389,7 @@ def import_scan(source: str | Path, db_path: str | Path, scan_id: str) -> Scan:
             f"scan '{scan_id}' already exists in database '{db.path}'; choose another id or delete '{final}'"
         )
     db.clean_leftovers()
-    staging = db.path / _db_temp_name("import", scan_id)
+    staging = db.path / db_temp_name("import", scan_id)
     try:
         _copy_scan_tree(src, staging)
         _mkdirs(staging / _METADATA_DIR)
@@ -1334,7 +1402,13 @@ def import_scan(source: str | Path, db_path: str | Path, scan_id: str) -> Scan:
 
 
 def scan_summary(scan: Scan) -> dict:
-    """What ``leafprobe ls`` shows of a scan: its filesets, file counts and completed stages."""
+    """What ``leafprobe ls`` shows of a scan: its filesets, file counts and completed stages.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    """
     filesets = {fs.id: len(fs.list_files()) for fs in scan.get_filesets()}
     return {
         "id": scan.id,
@@ -1349,6 +1423,11 @@ def list_scan_summaries(db: Database) -> list[dict]:
     """:func:`scan_summary` of every scan; a scan that cannot be read is listed with ``broken``: the reason.
 
     One corrupt scan never hides the others.
+
+    Parameters
+    ----------
+    db : Database
+        The database.
     """
     db.clean_leftovers()
     rows = []

@@ -11,6 +11,8 @@ import time as _time
 from typing import Callable
 from unittest import mock as _mock
 
+from leafprobe.config import Config
+
 
 def fake_serial(
     *,
@@ -168,7 +170,6 @@ def make_test_scan(tmp_path, plant: str = "pilea", seed: int = 0, *, leaves: int
     from pathlib import Path
 
     from leafprobe.acquisition import acquire_scan
-    from leafprobe.config import Config
 
     path = Path(tmp_path) / "db" / (scan_id or f"{plant}-{seed}")
     acquire_scan(path, Config(), plant=plant, seed=seed, leaves=leaves, views=views, scale=scale,
@@ -205,7 +206,6 @@ def make_measured_scan(tmp_path, plant: str = "pilea", seed: int = 0, *, views: 
     """
     from pathlib import Path
 
-    from leafprobe.config import Config
     from leafprobe.pipeline import run
 
     path = Path(tmp_path) / "db" / (scan_id or f"{plant}-{seed}")

@@ -107,7 +107,13 @@ class _Request:
 
 
 class Picamera2:
-    """The fake camera (see the module docstring)."""
+    """The fake camera (see the module docstring).
+
+    Parameters
+    ----------
+    camera_num : int
+        Camera index, as picamera2's.
+    """
 
     #: Frames between ``set_controls`` and the first frame that carries the new values.
     control_latency = 3
@@ -303,6 +309,13 @@ class Picamera2:
 
 def install(monkeypatch: Any, sensor: FakeSensor | None = None) -> types.ModuleType:
     """Make ``import picamera2`` return this fake for the rest of the test (pytest ``monkeypatch``).
+
+    Parameters
+    ----------
+    monkeypatch : pytest.MonkeyPatch
+        The test's ``monkeypatch`` fixture.
+    sensor : FakeSensor, optional
+        The simulated sensor (default: a new one).
 
     Returns
     -------

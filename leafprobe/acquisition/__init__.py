@@ -8,6 +8,7 @@ executes a measurement plan.
 from __future__ import annotations
 
 from leafprobe.acquisition._probe import ProbeResult, location_offsets, probe, run_probe
+from leafprobe.acquisition._rigcheck import RigCheckReport, check_rig, run_rig_check
 from leafprobe.acquisition._scan import ScanResult, acquire_scan, carving_workspace, run_scan, scan_views
 
 __all__ = [
@@ -20,4 +21,7 @@ __all__ = [
     "run_probe",
     "location_offsets",
     "ProbeResult",
+    "check_rig",
+    "run_rig_check",
+    "RigCheckReport",
 ]

@@ -23,6 +23,8 @@ import numpy as np
 
 from leafprobe.errors import InputDataError
 from leafprobe.geometry import HeadKinematics, Workspace
+from leafprobe.config import PlanParams
+from leafprobe.store import LEAVES, PLAN
 
 __all__ = ["check_plan"]
 
@@ -82,8 +84,7 @@ def check_plan(plan: Any, *, scan_id: str, workspace: Workspace, kinematics: Hea
     InputDataError
         The plan is malformed or unsafe; the message names the leaf and the segment.
     """
-    from leafprobe.planning._keepout import crosses_exact
-    from leafprobe.planning._occupancy import densify
+    from leafprobe.planning import crosses_exact, densify
 
     if not isinstance(plan, dict) or not isinstance(plan.get("segments", []), list) \
             or not isinstance(plan.get("targets", []), list):
@@ -164,10 +165,7 @@ def check_scan_plan(scan: Any, plan: Any, *, workspace: Workspace, kinematics: H
     InputDataError
         The plan is malformed or unsafe; nothing was moved.
     """
-    from leafprobe.config import PlanParams
-    from leafprobe.planning._keepout import KeepOut
-    from leafprobe.planning._plan import _center, read_leaves, read_occupancy
-    from leafprobe.store import LEAVES, PLAN
+    from leafprobe.planning import KeepOut, keepout_center, read_leaves, read_occupancy
 
     params = params or PlanParams()
     leaves_from = scan.get_fileset(PLAN).get_metadata("leaves_from", LEAVES)
@@ -182,7 +180,7 @@ def check_scan_plan(scan: Any, plan: Any, *, workspace: Workspace, kinematics: H
         plan["targets"] = [dict(t, centroid_m=centroids.get(t.get("leaf_id"))) if isinstance(t, dict) else t
                            for t in plan["targets"]]
     occupancy, _, _ = read_occupancy(scan, cell_m=params.occupancy_cell_m)
-    keepout = KeepOut(_center(scan, params), params.keepout_radius_m, tuple(params.keepout_z_m))
+    keepout = KeepOut(keepout_center(scan, params), params.keepout_radius_m, tuple(params.keepout_z_m))
     check_plan(plan, scan_id=scan.id, workspace=workspace, kinematics=kinematics, occupancy=occupancy,
                keepout=keepout, required_m=params.head_radius_m + params.clearance_m,
                near_leaf_m=params.head.body_radius_m, exempt_radius_m=params.target_exempt_radius_m,

@@ -86,7 +86,27 @@ Route = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ProbeResult:
-    """What one probe run did."""
+    """What one probe run did.
+
+    Parameters
+    ----------
+    session : str
+        The journal session of this run.
+    measured : list of int
+        Leaves measured in this run.
+    skipped_done : list of int
+        Leaves skipped because an earlier run measured them.
+    unreachable : list of int
+        Leaves the plan marks unreachable.
+    flagged : dict of int to str
+        Leaves left out on the way, with the reason.
+    traces : int
+        Traces recorded.
+    photos : int
+        Leaf photos taken.
+    seconds : float
+        Duration of the run, seconds of the rig's clock.
+    """
 
     session: str
     measured: list[int]
@@ -197,6 +217,8 @@ def probe(
         Radius of the circle of locations, metres.
     settle_s : float
         Pause before the photo and before each trace, seconds.
+    speed_m_s : float, optional
+        CNC speed for the moves, m/s (default: the CNC's configured speed).
     route : callable, optional
         ``route(start_m, goal_m) -> (N, 3)`` waypoints of gimbal-centre positions, used when the
         robot is not at the start of a planned ``global`` leg (after a resume or a skipped leaf).

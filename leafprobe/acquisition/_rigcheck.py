@@ -43,6 +43,10 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 
 from leafprobe.errors import FirmwareError, LeafprobeError, WorkspaceLimitError
+from leafprobe.acquisition._scan import scan_views
+from leafprobe.devices.factory import open_rig
+from leafprobe.geometry import aim_angles
+from leafprobe.rcom import RcomClient, RcomError, RegistryClient
 
 if TYPE_CHECKING:
     from leafprobe.config import Config
@@ -91,7 +95,13 @@ class CheckResult:
 
 @dataclass
 class RigCheckReport:
-    """Every step of a rig check, in order."""
+    """Every step of a rig check, in order.
+
+    Parameters
+    ----------
+    results : list of CheckResult
+        The steps, in the order they ran.
+    """
 
     results: list[CheckResult]
 
@@ -278,21 +288,23 @@ def check_rig(rig: "Rig", config: "Config", *, progress: Callable[[int, int], No
 def run_rig_check(config: "Config", *, progress: Callable[[int, int], None] | None = None) -> RigCheckReport:
     """Build the configured rig and check it (see :func:`check_rig`).
 
+    Parameters
+    ----------
+    config : Config
+        The configuration whose rig is built (``[rig]``) and checked.
+    progress : callable, optional
+        ``progress(done, total)`` per step.
+
     Raises
     ------
     ConfigError
         A backend is unknown or its driver is not installed.
     """
-    from leafprobe.devices.factory import open_rig
-
     return check_rig(open_rig(config, fluorometer=True), config, progress=progress)
 
 
 # ----------------------------------------------------------------------------------- rcom
 def _check_rcom(ck: _Checker, config: "Config", calls: int) -> None:
-    from leafprobe.rcom import RcomClient, RegistryClient
-    from leafprobe.rcom._errors import RcomError
-
     rc = config.rig
     nodes: dict[tuple[str, str], str] = {}
     for device in ("cnc", "gimbal", "camera", "ambit"):
@@ -409,8 +421,6 @@ def _check_cnc(ck: _Checker, rig: "Rig", config: "Config") -> None:
 
 # ---------------------------------------------------------------------------- gimbal, camera
 def _check_gimbal_and_camera(ck: _Checker, rig: "Rig", config: "Config") -> None:
-    from leafprobe.acquisition._scan import scan_views
-    from leafprobe.geometry import aim_angles
 
     gimbal, camera = rig.gimbal, rig.camera
     g_ok = ck.step("gimbal", "connect", _connect("gimbal", gimbal, config.rig.gimbal),
@@ -476,7 +486,7 @@ def _check_gimbal_and_camera(ck: _Checker, rig: "Rig", config: "Config") -> None
     ck.step("gimbal", "flip", flip, requires=g_homed, reason="not homed", fix="check the gimbal")
 
     def photo() -> tuple[str, dict]:
-        from leafprobe.perception._masks import plant_mask
+        from leafprobe.perception import plant_mask
 
         img = camera.grab()
         intr = camera.intrinsics

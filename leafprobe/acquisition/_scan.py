@@ -33,7 +33,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.geometry import HeadKinematics, aim_angles, shortest_delta
 from leafprobe.io import encode_json
-from leafprobe.store import GROUND_TRUTH, IMAGES, Scan
+from leafprobe.store import Database, GROUND_TRUTH, IMAGES, MARKER_FILE_NAME, Scan, db_temp_name
+from leafprobe.config import KinematicsConfig
+from leafprobe.devices.factory import SimPlant, open_rig
+from leafprobe.errors import ConfigError, InputDataError, ScanExistsError, WorkspaceLimitError
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -60,7 +63,7 @@ class ScanView:
 class ScanResult:
     """What :func:`run_scan` did.
 
-    Attributes
+    Parameters
     ----------
     views : int
         Pictures taken.
@@ -124,6 +127,11 @@ def carving_workspace(path: "ScanPathConfig") -> dict[str, list[float]]:
 
     Derived from the configuration only (never from ground truth): ``center_m`` +- ``carve_radius_m``
     in x and y; z from ``plant_base_z_m`` to ``aim_m`` z + ``carve_top_m``.
+
+    Parameters
+    ----------
+    path : ScanPathConfig
+        The scan path (centre, carve radius, heights), metres.
     """
     cx, cy = path.center_m
     r = path.carve_radius_m
@@ -247,8 +255,6 @@ def run_scan(
     ws = rig.cnc.workspace
     outside = ~ws.contains(cnc_targets)
     if np.any(outside):
-        from leafprobe.errors import WorkspaceLimitError
-
         bad = cnc_targets[outside][0]
         raise WorkspaceLimitError(
             f"scan view at {np.round(bad, 4).tolist()} m lies outside the CNC workspace "
@@ -335,7 +341,6 @@ def run_scan(
             gt_w.set_metadata({"plant": plant_info or {"kind": plant.kind, "seed": plant.seed,
                                                        "leaves": len(plant.leaves)}})
     rig_cfg = rig.config.model_dump(mode="json") if rig.config is not None else None
-    from leafprobe.config import KinematicsConfig
 
     kin_md = {
         "mount_offset_m": list(kin.mount_offset_m), "optic_offset_m": kin.optic_offset_m,
@@ -420,10 +425,7 @@ def acquire_scan(
     import shutil
     from pathlib import Path
 
-    from leafprobe.devices.factory import SimPlant, open_rig
-    from leafprobe.errors import ConfigError, InputDataError, ScanExistsError
     from leafprobe.sim.plants import PLANT_KINDS
-    from leafprobe.store import MARKER_FILE_NAME, Database, _db_temp_name
 
     scan_path = Path(scan_path)
     if not scan_path.name:
@@ -461,7 +463,7 @@ def acquire_scan(
                                           f"choose another id or delete '{scan_path}'")
                 logger.warning("scan '%s' was left unfinished by an interrupted `leafprobe scan`: replacing it",
                                scan_path.name)
-                trash = db_dir / _db_temp_name("trash", scan_path.name)
+                trash = db_dir / db_temp_name("trash", scan_path.name)
                 os.rename(scan_path, trash)
                 shutil.rmtree(trash, ignore_errors=True)
                 replaced = True

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.geometry import CameraIntrinsics, CameraPose
-from leafprobe.perception._masks import excess_green
+from leafprobe.perception import excess_green
 
 __all__ = ["SurfaceCheck", "surface_along_axis"]
 

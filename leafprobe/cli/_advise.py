@@ -10,6 +10,7 @@ import typer
 
 from leafprobe.cli._app import JsonOption, app, emit_json
 from leafprobe.errors import InputDataError
+from leafprobe.store import open_scan
 
 #: Flags of a trace that did not measure the leaf (left out, as in the plant summary).
 _REJECT = ("error", "low_signal")
@@ -17,7 +18,7 @@ _REJECT = ("error", "low_signal")
 
 def _leaf_maps(scan: Any, indicator: str) -> tuple[list[Any], list[list[float]], list[list[dict]]]:
     """Per leaf: id, the indicator per location, and the rows (location, position) of analysis.json."""
-    from leafprobe.fluorescence._export import export_rows
+    from leafprobe.fluorescence import export_rows
 
     by_leaf: dict[Any, list[dict]] = {}
     for row in export_rows(scan):
@@ -77,8 +78,6 @@ def advise_cmd(  # numpydoc ignore=PR01
 ) -> None:
     """Name the leaves (and the point on each) where N leaf-mounted sensors would best represent the
     plant's stress map (its mean and between-leaf spread), with the reason, from analysis.json."""
-    from leafprobe.store import open_scan
-
     doc = advice(open_scan(path), devices)
     if json_:
         emit_json(doc)

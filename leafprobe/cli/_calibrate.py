@@ -31,7 +31,7 @@ def calibrate_cmd(
     Use the written file with `--config RIG.toml` (e.g. `leafprobe reconstruct DB/OTHER --poses robot
     --config RIG.toml`) on other scans of the same rig.
     """
-    from leafprobe.perception._calibrate import calibrate, rig_toml
+    from leafprobe.perception import calibrate, rig_toml
 
     if out.exists() and not force:
         raise ConfigError(f"'{out}' exists; to overwrite it use --force")

@@ -10,6 +10,7 @@ import typer
 
 from leafprobe.cli._app import JsonOption, app, emit_json
 from leafprobe.errors import ConfigError, FilesetMissingError
+from leafprobe.store import Database, MARKER_FILE_NAME, open_scan
 
 
 @app.command("export")
@@ -22,8 +23,7 @@ def export_cmd(  # numpydoc ignore=PR01
     """Export every analysed measurement: leaf, location, position, time, protocol, Fo, Fm, Fv/Fm,
     Fs, Fm', PhiPSII, NPQ, qP, qL, ETR, flags (units in the header). A database exports all its
     analysed scans and skips the others."""
-    from leafprobe.fluorescence._export import export_rows, write_csv
-    from leafprobe.store import MARKER_FILE_NAME, Database, open_scan
+    from leafprobe.fluorescence import export_rows, write_csv
 
     if fmt != "csv":
         raise ConfigError(f"--format {fmt!r} is not supported; use csv")

@@ -11,6 +11,7 @@ import typer
 
 from leafprobe.cli._app import ConfigOption, JsonOption, ScanArg, app, emit_json, get_config, new_typer, progress_bar
 from leafprobe.errors import ConfigError
+from leafprobe.store import open_scan
 
 trace_app = new_typer("Simulate or analyse one fluorescence trace file.")
 app.add_typer(trace_app, name="trace")
@@ -25,7 +26,6 @@ ProtocolOpt = Annotated[
 def analyze_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = False) -> None:  # numpydoc ignore=PR01
     """Analyse every trace of the scan's measurements; write analysis.json (fileset analysis)."""
     from leafprobe.fluorescence import analyze
-    from leafprobe.store import open_scan
 
     cfg = get_config(config)
     sc = open_scan(scan)
@@ -60,7 +60,9 @@ def simulate_cmd(  # numpydoc ignore=PR01
     """Write a simulated raw trace (same format as a measured one)."""
     import numpy as np
 
-    from leafprobe.fluorescence import load_protocol, simulate_trace
+    from leafprobe.fluorescence import load_protocol
+
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.leaf_model import true_parameters
     from leafprobe.sim.physiology import STATES, sample_leaf_physiology
 
@@ -114,7 +116,7 @@ def analyze_trace_cmd(  # numpydoc ignore=PR01
                         min_signal_counts=cfg.min_signal_counts, absorptance=cfg.absorptance,
                         ambient_dark_max_umol=cfg.ambient_dark_max_umol)
     if plot is not None:
-        from leafprobe.fluorescence._plot import plot_light_curve, plot_traces, save_figure
+        from leafprobe.fluorescence import plot_light_curve, plot_traces, save_figure
 
         save_figure(plot_traces([trace], [res], labels=[file.name], title=f"{file.name} ({res.protocol})"), plot)
         if res.light_curve and res.light_curve.get("response") is not None:

@@ -23,6 +23,7 @@ from typing import Annotated, Iterator, List, Optional
 import typer
 
 from leafprobe.cli._app import ConfigOption, JsonOption, app, emit_json, get_config, new_typer
+from leafprobe.errors import ConfigError
 
 node_app = new_typer("Run the RCOM registry and the robot's nodes (CNC node, gimbal/camera/sensor node).")
 app.add_typer(node_app, name="node")
@@ -65,7 +66,7 @@ def _stop_on_signals() -> Iterator[threading.Event]:
 def _access(host: str, token_file: Path | None, no_auth: bool, allow_origin: list[str] | None, config: Path | None,
             *, registry: bool = False):
     """The server's access policy and the token it sends to others, from the options and [rig.rcom]."""
-    from leafprobe.rcom._auth import DEFAULT_MAX_CONNECTIONS, client_token, server_auth
+    from leafprobe.rcom import DEFAULT_MAX_CONNECTIONS, client_token, server_auth
 
     rcom = get_config(config).rig.rcom
     explicit = token_file if token_file is not None else rcom.token_file
@@ -114,8 +115,6 @@ def registry(
         try:
             address = server.start()
         except OSError as err:
-            from leafprobe.errors import ConfigError
-
             raise ConfigError(f"cannot bind the registry to {host}:{port}: {err}; choose another --port") from None
         try:
             if json_:
@@ -148,7 +147,7 @@ def cnc(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Run the CNC node: ROMI's cnc-* methods (metres, relative speed) over the CNC."""
-    from leafprobe.rcom._openers import cnc_opener
+    from leafprobe.devices.node_openers import cnc_opener
     from leafprobe.rcom.nodes import DeviceGuard, cnc_methods, serve_node
 
     rig = get_config(config).rig
@@ -199,7 +198,7 @@ def gimbal(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Run the gimbal node (the Pi Zero): gimbal-*, camera:* and fluo:* methods."""
-    from leafprobe.rcom._openers import gimbal_node_openers
+    from leafprobe.devices.node_openers import gimbal_node_openers
     from leafprobe.rcom.nodes import DeviceGuard, gimbal_methods, serve_node
 
     cfg = get_config(config)

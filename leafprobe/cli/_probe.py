@@ -15,7 +15,7 @@ def _protocol_arg(value: str) -> str:
     from pathlib import Path
 
     from leafprobe.fluorescence import load_protocol
-    from leafprobe.fluorescence._protocols import builtin_protocols
+    from leafprobe.fluorescence import builtin_protocols
 
     if value in builtin_protocols():
         return value

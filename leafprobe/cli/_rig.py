@@ -17,7 +17,7 @@ def check(
 ) -> None:  # numpydoc ignore=PR01
     """Check every device of the rig: firmware, homing, travel, gimbal flip, a test photo, the Ambit's
     self-test, a dark reading and a flash, the RCOM nodes. Exit code 1 when a step fails."""
-    from leafprobe.acquisition._rigcheck import run_rig_check
+    from leafprobe.acquisition import run_rig_check
 
     cfg = get_config(config)
     report = run_rig_check(cfg)

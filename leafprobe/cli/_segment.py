@@ -8,12 +8,13 @@ import typer
 
 from leafprobe.cli._app import ConfigOption, JsonOption, ScanArg, app, emit_json, get_config, progress_bar
 from leafprobe.store import open_scan
+from leafprobe.io import read_json
 
 
 @app.command("segment")
 def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = False) -> None:  # numpydoc ignore=PR01
     """Find the leaves in a reconstructed scan: writes fileset 'leaves' (leaves.json, segmented.ply)."""
-    from leafprobe.perception._segment import segment
+    from leafprobe.perception import segment
 
     cfg = get_config(config)
     s = open_scan(scan)
@@ -22,7 +23,6 @@ def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = 
     if json_:
         emit_json({"scan": str(s.path), **summary})
         return
-    from leafprobe.io import read_json
 
     leaves = read_json(s.get_fileset("leaves").get_file("leaves"))
     typer.echo(f"{summary['leaves']} leaves in {summary['points']} points ({summary['seconds']:.1f} s)")
@@ -42,7 +42,7 @@ def evaluate_cmd(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Score a segmented simulated scan against its ground truth (Hungarian match within 15 mm)."""
-    from leafprobe.perception._evaluate import EVALUATION_KEYS, evaluate
+    from leafprobe.perception import EVALUATION_KEYS, evaluate
 
     result = evaluate(open_scan(scan), min_area_cm2=min_area_cm2)
     out = {k: result[k] for k in EVALUATION_KEYS}

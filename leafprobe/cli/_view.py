@@ -22,7 +22,7 @@ def view(
         "checked: other names are refused, against DNS rebinding); repeatable.")] = None,
 ) -> None:  # numpydoc ignore=PR01
     """Serve the viewer: the cloud coloured by leaf stress, leaf photos and traces."""
-    from leafprobe.rcom._auth import is_loopback
+    from leafprobe.rcom import is_loopback
     from leafprobe.viewer import create_app
 
     if not is_loopback(host):

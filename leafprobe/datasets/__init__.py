@@ -42,7 +42,7 @@ FETCH_HINT = "leafprobe data fetch"
 class Dataset:
     """One data set of the registry.
 
-    Attributes
+    Parameters
     ----------
     name : str
         Folder name, e.g. ``"romi-real_plant"``.
@@ -119,7 +119,13 @@ def _candidates() -> list[Path]:
 
 
 def missing_message(names: Iterable[str] | None = None) -> str:
-    """The one-line explanation given when data sets are missing (the tests' skip reason)."""
+    """The one-line explanation given when data sets are missing (the tests' skip reason).
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        The data sets that are needed (default: all).
+    """
     names = list(DATASETS if names is None else names)
     places = ", ".join(str(p) for p in _candidates())
     return (f"real test data {', '.join(names)} not found (looked in {places}): run `{FETCH_HINT}` "
@@ -131,7 +137,13 @@ def _complete(folder: Path, name: str, reg: dict[str, str]) -> bool:
 
 
 def locate(name: str) -> Path | None:
-    """The folder of data set ``name``, or None when no searched place holds all its files."""
+    """The folder of data set ``name``, or None when no searched place holds all its files.
+
+    Parameters
+    ----------
+    name : str
+        Data set name, a key of :data:`DATASETS`.
+    """
     if name not in DATASETS:
         raise InputDataError(f"unknown data set {name!r}; known: {', '.join(DATASETS)}")
     reg = registry()
@@ -142,7 +154,13 @@ def locate(name: str) -> Path | None:
 
 
 def locate_root(names: Iterable[str] | None = None) -> Path | None:
-    """The first searched folder that holds every data set of ``names`` (default: all), or None."""
+    """The first searched folder that holds every data set of ``names`` (default: all), or None.
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        Data set names (default: all).
+    """
     names = list(DATASETS if names is None else names)
     reg = registry()
     for root in _candidates():

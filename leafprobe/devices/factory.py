@@ -41,9 +41,10 @@ from typing import TYPE_CHECKING, Any, Callable
 from leafprobe.clock import Clock, RealClock
 from leafprobe.errors import ConfigError
 from leafprobe.geometry import CameraIntrinsics, HeadKinematics
+from leafprobe.config import Config
 
 if TYPE_CHECKING:
-    from leafprobe.config import Config, RigConfig
+    from leafprobe.config import RigConfig
     from leafprobe.devices.ambit.frontend import Fluorometer
     from leafprobe.devices.camera.frontend import Camera
     from leafprobe.devices.cnc.frontend import CNC
@@ -115,7 +116,7 @@ def _load(device: str, backend: str) -> type:
 class SimPlant:
     """The simulated plant a digital twin shows (see :meth:`~leafprobe.sim.twin.DigitalTwin.from_config`).
 
-    Attributes
+    Parameters
     ----------
     kind : str
         Plant kind, one of :data:`leafprobe.sim.plants.PLANT_KINDS`.
@@ -173,7 +174,6 @@ def open_twin(config: "Config | RigConfig", plant: SimPlant | None = None, *, cl
     ConfigError
         Unknown plant kind, leaf count out of range, or image scale out of (0, 4].
     """
-    from leafprobe.config import Config
     from leafprobe.sim.twin import DigitalTwin
 
     if not isinstance(config, Config):
@@ -192,6 +192,15 @@ def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | N
     """The configured backend of ``device`` (``"cnc"``, ``"gimbal"``, ``"camera"``, ``"ambit"``),
     without its frontend and not connected.
 
+    Parameters
+    ----------
+    device : str
+        ``"cnc"``, ``"gimbal"``, ``"camera"`` or ``"ambit"``.
+    rig_config : RigConfig
+        The rig; ``rig_config.<device>.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Shared by simulated backends (default for a camera or sensor: :func:`open_twin`).
+
     Raises
     ------
     ConfigError
@@ -207,7 +216,17 @@ def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | N
 
 
 def frontend(device: str, backend: Any, rig_config: "RigConfig") -> Any:
-    """``backend`` behind the frontend of ``device``, configured from ``rig_config``."""
+    """``backend`` behind the frontend of ``device``, configured from ``rig_config``.
+
+    Parameters
+    ----------
+    device : str
+        ``"cnc"``, ``"gimbal"``, ``"camera"`` or ``"ambit"``.
+    backend : object
+        A backend of that device (not connected).
+    rig_config : RigConfig
+        Limits, speeds and kinematics the frontend enforces.
+    """
     module_name, cls_name = _FRONTENDS[device]
     return getattr(importlib.import_module(module_name), cls_name).from_config(backend, rig_config)
 
@@ -219,6 +238,13 @@ def _build(device: str, rig_config: "RigConfig", twin: "DigitalTwin | None") -> 
 def open_cnc(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "CNC":
     """The configured CNC (not yet connected).
 
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.cnc.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Told the position by a simulated CNC.
+
     Raises
     ------
     ConfigError
@@ -228,17 +254,41 @@ def open_cnc(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "
 
 
 def open_gimbal(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Gimbal":
-    """The configured gimbal (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured gimbal (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.gimbal.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Told the angles by a simulated gimbal.
+    """
     return _build("gimbal", rig_config, twin)
 
 
 def open_camera(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Camera":
-    """The configured camera (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured camera (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.camera.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Rendered by a simulated camera (default: :func:`open_twin`).
+    """
     return _build("camera", rig_config, twin)
 
 
 def open_fluorometer(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Fluorometer":
-    """The configured fluorometer (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured fluorometer (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.ambit.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Measured by a simulated sensor (default: :func:`open_twin`).
+    """
     return _build("ambit", rig_config, twin)
 
 
@@ -249,7 +299,7 @@ class Rig:
     ``with rig:`` connects every device (in the order cnc, gimbal, camera, ambit) and closes the
     connected ones on exit, even after an error.
 
-    Attributes
+    Parameters
     ----------
     cnc, gimbal, camera : CNC, Gimbal, Camera
     ambit : Fluorometer or None
@@ -262,6 +312,8 @@ class Rig:
     twin : DigitalTwin or None
         The digital twin shared by the simulated devices.
     config : RigConfig
+    _open : list
+        The devices :meth:`connect` opened (internal).
     """
 
     cnc: "CNC"

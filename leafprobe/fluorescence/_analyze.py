@@ -32,7 +32,8 @@ from leafprobe.fluorescence._light_curve import MODELS, fit_light_curve
 from leafprobe.fluorescence._protocols import FluorescenceProtocol, Window, builtin_protocols, load_protocol
 from leafprobe.fluorescence._stress import stress_ratio
 from leafprobe.fluorescence._trace import SATURATION_COUNTS, Trace
-from leafprobe.store import stage
+from leafprobe.store import ANALYSIS, MEASUREMENTS, stage
+from leafprobe.config import AnalyzeParams
 
 logger = logging.getLogger(__name__)
 
@@ -49,7 +50,7 @@ ANALYSIS_SCHEMA = "leafprobe.analysis/1"
 class TraceAnalysis:
     """Result of :func:`analyze_trace`.
 
-    Attributes
+    Parameters
     ----------
     protocol : str
         Protocol name.
@@ -79,11 +80,13 @@ class TraceAnalysis:
         Each window's phase, time span (s), number of samples, statistic and value.
     flags : list of str
         Quality flags (see :mod:`leafprobe.fluorescence._flags`).
-    fo_prime_source : {"measured", "calculated"} or None
-        Where ``fo_prime`` comes from: a ``fo_prime`` window of the protocol, or Oxborough-Baker.
     light_curve : dict or None
         ``kind`` ``"etr"`` (per step PAR, Fs, Fm', ΦPSII, NPQ, response = ETR) or ``"closure"``
         (per pulse PAR, mean F, response F̄/Fo - 1), and the fits.
+    light_curve_fits : dict
+        Per light-curve model, its fit (parameters, AIC, failure flags).
+    fo_prime_source : {"measured", "calculated"} or None
+        Where ``fo_prime`` comes from: a ``fo_prime`` window of the protocol, or Oxborough-Baker.
     """
 
     protocol: str
@@ -170,7 +173,8 @@ def analyze_trace(trace: Trace, protocol: FluorescenceProtocol | str | None = No
     Examples
     --------
     >>> import numpy as np
-    >>> from leafprobe.fluorescence import load_protocol, simulate_trace, analyze_trace
+    >>> from leafprobe.fluorescence import load_protocol, analyze_trace
+    >>> from leafprobe.sim.leaf_model import simulate_trace
     >>> from leafprobe.sim.physiology import sample_leaf_physiology
     >>> leaf = sample_leaf_physiology("dark-acclimated", np.random.default_rng(0))
     >>> trace = simulate_trace(leaf, load_protocol("stress"), rng=np.random.default_rng(1))
@@ -465,8 +469,6 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     FilesetMissingError
         No ``measurements`` fileset (run ``leafprobe probe`` first), or it holds no trace file.
     """
-    from leafprobe.config import AnalyzeParams
-    from leafprobe.store import ANALYSIS, MEASUREMENTS
 
     params = params or AnalyzeParams()
     if not scan.has_fileset(MEASUREMENTS):

@@ -21,6 +21,7 @@ import math
 from typing import Any, Iterable, TextIO
 
 from leafprobe.errors import FilesetMissingError
+from leafprobe.store import ANALYSIS, LEAVES, MEASUREMENTS
 
 __all__ = ["COLUMNS", "export_rows", "write_csv", "header"]
 
@@ -70,13 +71,16 @@ def _json(f: Any) -> Any:
 def export_rows(scan: Any) -> list[dict[str, Any]]:
     """One dict per analysed measurement of ``scan`` (keys: the third item of :data:`COLUMNS`).
 
+    Parameters
+    ----------
+    scan : Scan
+        A scan with the filesets ``measurements`` and ``analysis``.
+
     Raises
     ------
     FilesetMissingError
         The scan has no analysis (run ``leafprobe analyze DB/SCAN_ID`` first).
     """
-    from leafprobe.store import ANALYSIS, LEAVES, MEASUREMENTS
-
     if not scan.has_fileset(ANALYSIS) or not scan.get_fileset(ANALYSIS).has_file("analysis"):
         raise FilesetMissingError(
             f"scan '{scan.id}' has no analysis; run `leafprobe analyze {scan.path}` first"
@@ -130,7 +134,15 @@ def _cell(v: Any) -> str:
 
 
 def write_csv(rows: Iterable[dict[str, Any]], out: TextIO | None = None) -> str:
-    """Write ``rows`` as CSV (header :func:`header`); returns the text when ``out`` is None."""
+    """Write ``rows`` as CSV (header :func:`header`); returns the text when ``out`` is None.
+
+    Parameters
+    ----------
+    rows : iterable of dict
+        Rows from :func:`export_rows`.
+    out : file-like, optional
+        Text stream written to (default: the text is returned).
+    """
     buf = out if out is not None else _io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header())

@@ -96,7 +96,7 @@ def _ep_derived(p: NDArray) -> NDArray:
 class LightCurveFit:
     """A fitted light-response model.
 
-    Attributes
+    Parameters
     ----------
     model : str
         ``"platt"`` or ``"eilers-peeters"``.

@@ -75,6 +75,13 @@ def plot_traces(traces: Sequence["Trace"], analyses: Sequence["TraceAnalysis | N
 def plot_light_curve(analysis: "TraceAnalysis", *, title: str = "") -> "Figure":
     """Light-response points (F̄/Fo - 1 against intensity) and the fitted models.
 
+    Parameters
+    ----------
+    analysis : TraceAnalysis
+        A light-curve trace's analysis.
+    title : str
+        Figure title.
+
     Returns
     -------
     matplotlib.figure.Figure
@@ -109,7 +116,17 @@ def plot_light_curve(analysis: "TraceAnalysis", *, title: str = "") -> "Figure":
 
 
 def save_figure(fig: "Figure", path: str | Path, *, dpi: int = 110) -> Path:
-    """Write a figure as PNG (creating the folder)."""
+    """Write a figure as PNG (creating the folder).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        PNG file written.
+    dpi : int
+        Resolution, dots per inch.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)

@@ -422,6 +422,13 @@ def parse_trace(content: str | bytes, *, protocol: FluorescenceProtocol | None =
 def read_trace(path: str | Path, *, protocol: FluorescenceProtocol | None = None) -> Trace:
     """Read a trace file in any supported format (see :func:`parse_trace`).
 
+    Parameters
+    ----------
+    path : str or Path
+        The trace file (leafprobe JSON, ``ambit.trace/3``, CSV or MultispeQ).
+    protocol : FluorescenceProtocol, optional
+        The protocol of a format that does not carry it (CSV).
+
     Raises
     ------
     TraceError

@@ -21,7 +21,8 @@ from leafprobe.perception._masks import excess_green, otsu_threshold, plant_mask
 from leafprobe.perception._pointcloud import surface_points
 from leafprobe.perception._poses import robot_cameras
 from leafprobe.perception._reconstruct import reconstruct
-from leafprobe.perception._evaluate import evaluate, match_leaves
+from leafprobe.perception._evaluate import EVALUATION_KEYS, evaluate, match_leaves
+from leafprobe.perception._calibrate import CalibrationResult, calibrate, rig_toml
 from leafprobe.perception._segment import SegmentResult, segment, segment_points
 
 __all__ = [
@@ -40,4 +41,8 @@ __all__ = [
     "SegmentResult",
     "evaluate",
     "match_leaves",
+    "EVALUATION_KEYS",
+    "calibrate",
+    "CalibrationResult",
+    "rig_toml",
 ]

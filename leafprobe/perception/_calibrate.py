@@ -267,7 +267,7 @@ def scan_views(scan) -> tuple[list[Path], NDArray[np.float64]]:
 class CalibrationResult:
     """The rig parameters estimated from one scan.
 
-    Attributes
+    Parameters
     ----------
     kinematics : KinematicsConfig
         Head model for the rig configuration (degrees, metres).
@@ -279,6 +279,8 @@ class CalibrationResult:
         The COLMAP run the fit used.
     seconds : float
         Wall time, seconds.
+    summary : dict
+        Figures of the fit (residuals, camera count), for the CLI's output.
     """
 
     kinematics: KinematicsConfig
@@ -392,6 +394,15 @@ def rig_toml(kinematics: KinematicsConfig, intrinsics: IntrinsicsConfig, *, comm
     """A rig configuration (TOML text, ``[rig.kinematics]`` and ``[rig.intrinsics]``).
 
     The text is checked by reading it back through the configuration models.
+
+    Parameters
+    ----------
+    kinematics : KinematicsConfig
+        The estimated head kinematics.
+    intrinsics : IntrinsicsConfig
+        The estimated camera intrinsics.
+    comment : str
+        A comment line written at the top.
     """
     lines = [f"# {line}" for line in comment.splitlines() if line] + ['version = "1"', "", "[rig.kinematics]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in kinematics.model_dump().items()]

@@ -44,7 +44,7 @@ DEFAULT_MAX_BYTES = 2_500_000_000
 class CarveResult:
     """A carved voxel grid.
 
-    Attributes
+    Parameters
     ----------
     occupancy : (nx, ny, nz) bool ndarray
         True for kept voxels; index order x, y, z.

@@ -47,7 +47,7 @@ _CACHE_VERSION = 1
 class ColmapResult:
     """Cameras recovered by structure from motion, in the CNC frame.
 
-    Attributes
+    Parameters
     ----------
     intrinsics : CameraIntrinsics
         The refined camera (one camera shared by all views), pixels of the input images.

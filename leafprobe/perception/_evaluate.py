@@ -16,8 +16,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from leafprobe.errors import FilesetMissingError, InputDataError
-from leafprobe.io import read_json
-from leafprobe.store import GROUND_TRUTH, LEAVES, Scan
+from leafprobe.io import encode_json, read_json, read_mask
+from leafprobe.store import CAMERAS, GROUND_TRUTH, LEAVES, MASKS, Scan
+from leafprobe.geometry import CameraIntrinsics, CameraPose
 
 logger = logging.getLogger(__name__)
 
@@ -207,8 +208,6 @@ def write_true_cameras(scan: Scan) -> int:
     FilesetMissingError
         The scan has no ground truth (not a simulated scan).
     """
-    from leafprobe.io import encode_json
-    from leafprobe.store import CAMERAS
 
     if not scan.has_fileset(GROUND_TRUTH):
         raise FilesetMissingError(f"scan '{scan.id}' has no fileset '{GROUND_TRUTH}' (not a simulated scan)")
@@ -243,9 +242,6 @@ def target_mask_support(scan: Scan, leaves: list[dict]) -> list[dict]:
     FilesetMissingError
         The scan has no ``masks`` or ``cameras`` fileset (run ``leafprobe reconstruct``).
     """
-    from leafprobe.geometry import CameraIntrinsics, CameraPose
-    from leafprobe.io import read_mask
-    from leafprobe.store import CAMERAS, MASKS
 
     cams = read_json(scan.get_fileset(CAMERAS).get_file("cameras"))["images"]
     masks_fs = scan.get_fileset(MASKS)

@@ -45,7 +45,7 @@ _MIN_POINTS = 50
 class SegmentResult:
     """Output of :func:`segment_points`.
 
-    Attributes
+    Parameters
     ----------
     label : (N,) int8 ndarray
         1 leaf, 0 stem or other.

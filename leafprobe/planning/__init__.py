@@ -58,11 +58,12 @@ name                        what
 from leafprobe.planning._core import LeafGeometry, PlannerSettings, plan_leaves
 from leafprobe.planning._head import ColumnMap, HeadModel
 from leafprobe.planning._keepout import KeepOut, crosses_exact, crosses_sampled
-from leafprobe.planning._occupancy import Occupancy
+from leafprobe.planning._occupancy import Occupancy, densify
 from leafprobe.planning._order import solve_order
 from leafprobe.planning._paper import count_collisions, plan_paper
 from leafprobe.planning._paths import route
-from leafprobe.planning._plan import plan, scan_router
+from leafprobe.planning._plan import _center as keepout_center
+from leafprobe.planning._plan import plan, read_leaves, read_occupancy, scan_router
 from leafprobe.planning._poses import photo_pose, sensor_pose
 
 __all__ = [
@@ -74,6 +75,10 @@ __all__ = [
     "HeadModel",
     "ColumnMap",
     "Occupancy",
+    "densify",
+    "read_leaves",
+    "read_occupancy",
+    "keepout_center",
     "KeepOut",
     "crosses_exact",
     "crosses_sampled",

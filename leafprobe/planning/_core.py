@@ -72,7 +72,79 @@ DEFAULT_TOLERANCE_DEG = math.degrees(math.acos(math.sqrt(0.95)))
 
 @dataclass(frozen=True)
 class PlannerSettings:
-    """Plain-number settings of the planner (see ``PlanParams`` for the meaning of each)."""
+    """Plain-number settings of the planner (see ``PlanParams`` for the meaning of each).
+
+    Parameters
+    ----------
+    keepout : KeepOut
+        The keep-out cylinder around the plant.
+    avoid_radius_m : float
+        Radius of the avoidance circle, metres.
+    mid_raise_m : float
+        Lift of the midpoint of a direct move, metres.
+    waypoints : int
+        Waypoints per segment.
+    head : HeadModel
+        The head's bodies.
+    clearance_m : float
+        Margin between the head and the plant while travelling, metres.
+    photo_distance_m : float
+        Stand-off of the photo pose, metres.
+    photo_reference : {"lens", "gimbal"}
+        What ``photo_distance_m`` is measured to.
+    sensor_gap_m : float
+        Sensor aperture to leaf surface distance, metres.
+    approach_lead_m : float
+        Straight lead-in along the photo direction, metres.
+    sensor_lead_m : float
+        Straight last piece along the sensor axis, metres.
+    hop_m : float
+        Lift along the sensor axis between measurement locations, metres.
+    stereo_baseline_m : float
+        Shift of the second leaf photo, metres.
+    cone_deg : float
+        Cone of photo directions around the normal, degrees.
+    cone_rings : int
+        Rings of alternative photo directions in that cone.
+    cone_per_ring : int
+        Directions per ring.
+    tolerance_deg : float
+        Largest sensor-axis tilt from the leaf normal, degrees.
+    tolerance_rings : int
+        Rings of alternative sensor axes in that tolerance.
+    tolerance_per_ring : int
+        Axes per ring.
+    target_exempt_radius_m : float
+        Without a leaf outline, occupancy within this distance of the target is the leaf itself, metres.
+    exempt_slab_m : float
+        With an outline, the leaf's slab beyond its outline's heights, metres.
+    exempt_pad_m : float
+        With the leaf's segmented points, occupied cells this close to them are the leaf, metres.
+    final_margin_m : float
+        Margin of the head to the non-target plant at the sensor poses, metres.
+    check_step_m : float
+        Sampling step of the clearance checks, metres.
+    home_m : (float, float, float) or None
+        CNC start (and return) position, metres; None: start at the first leaf.
+    return_home : bool
+        End the plan at ``home_m``.
+    exact_order_max : int
+        Largest leaf count ordered exactly (Held-Karp).
+    speed_m_s : float
+        CNC feed, m/s.
+    accel_m_s2 : float
+        CNC acceleration, m/s².
+    gimbal_speed_rad_s : float
+        Gimbal speed, rad/s.
+    settle_s : float
+        Pause before each photo and trace, seconds.
+    measure_s : float
+        Duration of one measurement, seconds.
+    entry_azimuths_deg : tuple of float
+        Azimuths of the entry points on the avoidance circle, relative to the leaf's, degrees.
+    entry_dz_m : tuple of float
+        Heights of the entry points relative to the leaf, metres.
+    """
 
     keepout: KeepOut = field(default_factory=KeepOut)
     avoid_radius_m: float = 0.25
@@ -150,7 +222,7 @@ class PlannerSettings:
 class LeafGeometry:
     """What ``leaves.json`` knows of a leaf beyond its target (world frame, metres).
 
-    Attributes
+    Parameters
     ----------
     locations : (K, 3) ndarray or None
         Measurement points on the upper surface (the first is measured first).

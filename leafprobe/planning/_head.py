@@ -35,7 +35,23 @@ __all__ = ["HeadModel", "ColumnMap"]
 
 @dataclass(frozen=True)
 class HeadModel:
-    """Dimensions of the head's bodies, metres (see the module docstring)."""
+    """Dimensions of the head's bodies, metres (see the module docstring).
+
+    Parameters
+    ----------
+    optic_offset_m : float
+        Distance from the tilt axis to the camera and sensor optics, metres.
+    body_radius_m : float
+        Radius of the head body's capsule, metres.
+    camera_front_m : float
+        How far the camera stands out in front of the body, metres.
+    yoke_half_width_m : float
+        Half width of the tilt yoke, metres.
+    yoke_radius_m : float
+        Radius of the yoke's arms, metres.
+    mount_radius_m : float
+        Radius of the mount rod above the head, metres.
+    """
 
     optic_offset_m: float = 0.025
     body_radius_m: float = 0.015

@@ -32,7 +32,7 @@ LEVEL_M = 1e-12
 class KeepOut:
     """A vertical cylinder, world frame, metres.
 
-    Attributes
+    Parameters
     ----------
     center_xy : (2,) tuple of float
         Axis position on the bed (x, y), metres.
@@ -124,6 +124,17 @@ def crosses_sampled(a: ArrayLike, b: ArrayLike, keepout: KeepOut, samples: int =
 
     Kept as the baseline for :func:`crosses_exact`; it misses grazes shallower than the sample
     spacing (about 21 mm on the bed's 1.06 m diagonal).
+
+    Parameters
+    ----------
+    a : array_like
+        (3,) start of the segment, metres.
+    b : array_like
+        (3,) end of the segment, metres.
+    keepout : KeepOut
+        The cylinder.
+    samples : int
+        Points tested along the segment.
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)

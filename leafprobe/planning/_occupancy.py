@@ -24,7 +24,15 @@ __all__ = ["Occupancy", "densify"]
 
 
 def densify(waypoints: ArrayLike, step_m: float) -> NDArray[np.float64]:
-    """Points along the polyline through ``waypoints`` (N, 3), at most ``step_m`` apart, ends included."""
+    """Points along the polyline through ``waypoints`` (N, 3), at most ``step_m`` apart, ends included.
+
+    Parameters
+    ----------
+    waypoints : array_like
+        (N, 3) polyline, metres.
+    step_m : float
+        Largest distance between consecutive points, metres.
+    """
     w = np.atleast_2d(np.asarray(waypoints, dtype=float))
     if len(w) < 2:
         return w.copy()

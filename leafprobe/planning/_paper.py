@@ -64,6 +64,19 @@ def plan_paper(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLike
     ``kind`` is ``"global"`` (to a photo point or back to the start), ``"final"`` (photo point to
     fluorescence point and back). Leaves with a NaN normal or points outside the limits are
     skipped, as in the original.
+
+    Parameters
+    ----------
+    leaf_ids : sequence of int
+        The leaves, in the order given.
+    centroids : array_like
+        (N, 3) leaf centroids, world frame, metres.
+    normals : array_like
+        (N, 3) unit leaf normals.
+    center_xy : (float, float)
+        Axis of the keep-out cylinder, metres.
+    start : array_like
+        (3,) start position of the gimbal centre, metres.
     """
     keepout = KeepOut(tuple(center_xy), 0.15, (-0.315, 0.0))
     lim = np.asarray(PAPER_LIMITS)
@@ -108,6 +121,22 @@ def count_collisions(segments: Sequence[dict], occupancy: Occupancy, *, head_rad
         segment's ``axis``, when given) the target leaf is not an obstacle; with ``capsule_radius_m``,
         final legs carrying an ``axis`` (the boresight) use the capsule head model there (ending
         ``capsule_front_m`` from G at the sensor face, ``capsule_back_m`` on the camera side).
+    occupancy : Occupancy
+        The reconstructed plant.
+    head_radius_m : float
+        Radius of the head's sphere, metres.
+    exempt_radius_m : float
+        Radius of the ball around a leg's target leaf that is not counted, metres.
+    exempt_half_thickness_m : float, optional
+        Half thickness of the exempt slab along the leaf normal, metres (default: a ball).
+    capsule_radius_m : float, optional
+        Check with a capsule of this radius along the boresight instead of the sphere, metres.
+    capsule_front_m : float
+        Capsule length in front of the gimbal centre, metres.
+    capsule_back_m : float
+        Capsule length behind the gimbal centre, metres.
+    step_m : float
+        Sampling step along each leg, metres.
 
     Returns
     -------

@@ -202,6 +202,31 @@ def route(a: ArrayLike, b: ArrayLike, *, keepout: KeepOut, workspace: Workspace,
     arc with 2 arc points) with a natural cubic spline, then PCHIP, then the polyline; then for
     arcs the shorter arc with 4 points, the longer arc with 2 and 4.
 
+    Parameters
+    ----------
+    a : array_like
+        (3,) start, gimbal centre, world frame, metres.
+    b : array_like
+        (3,) goal, metres.
+    keepout : KeepOut
+        The cylinder around the plant.
+    workspace : Workspace
+        The CNC workspace the waypoints must stay in.
+    avoid_radius_m : float
+        Radius of the avoidance circle around the keep-out axis, metres.
+    raise_m : float
+        Extra height of the raised midpoint of a move over the plant, metres.
+    n_waypoints : int
+        Waypoints per move.
+    occupancy : Occupancy, optional
+        The reconstructed plant, checked with ``required_m`` clearance.
+    required_m : float
+        Clearance the head needs from the plant, metres.
+    step_m : float
+        Checking step along the move, metres.
+    column : ColumnMap, optional
+        The mount rod's test against the plant.
+
     Raises
     ------
     NoCollisionFreePathError

@@ -41,6 +41,13 @@ def read_leaves(scan: Scan, fileset_id: str = LEAVES) -> tuple[list[int], np.nda
     Malformed entries (no id, centroid or normal, wrong lengths) are returned as unreachable
     records with reason ``invalid_input``; a NaN normal is kept (the planner reports it).
 
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    fileset_id : str
+        The fileset holding ``leaves.json``.
+
     Raises
     ------
     FilesetMissingError
@@ -120,6 +127,13 @@ def read_occupancy(scan: Scan, *, cell_m: float = 0.004) -> tuple[Occupancy | No
     """The plant's occupancy: ``pointcloud/voxels.npz``, else ``PointCloud.ply``, else the
     ground-truth mesh of a simulated scan, else None.
 
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    cell_m : float
+        Voxel size of an occupancy built from points, metres.
+
     Returns
     -------
     occupancy : Occupancy or None
@@ -166,6 +180,17 @@ def _mesh_samples(data: bytes) -> np.ndarray:
 
 
 def _center(scan: Scan, params: PlanParams) -> tuple[float, float]:
+    """The keep-out cylinder's axis (x, y), metres: ``[plan] keepout_center_m``, else the centre of
+    the scan path recorded with the scan, else the default scan centre (public as
+    :func:`leafprobe.planning.keepout_center`).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan (its recorded scan path).
+    params : PlanParams
+        The ``[plan]`` parameters.
+    """
     if params.keepout_center_m is not None:
         return tuple(params.keepout_center_m)
     md = scan.get_metadata("leafprobe", {}) or {}
@@ -182,6 +207,15 @@ def scan_router(scan: Scan, params: PlanParams, rig_config: RigConfig
     Uses the same keep-out, avoidance circle, occupancy and head clearance as :func:`plan`, so
     that a sequence (e.g. the probe resuming after a restart) can join a plan from wherever the
     robot is. Positions are gimbal centres, world frame, metres.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan (its plant's occupancy and keep-out).
+    params : PlanParams
+        The ``[plan]`` parameters.
+    rig_config : RigConfig
+        The rig (its workspace).
 
     Raises
     ------

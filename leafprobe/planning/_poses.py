@@ -126,6 +126,19 @@ def sensor_pose(centroid: ArrayLike, normal: ArrayLike, *, gap_m: float = 0.005,
                 ) -> tuple[NDArray[np.float64], float, float]:
     """Sensor pose: gimbal centre ``gap_m + optic_offset_m`` out along the normal, tilt flipped.
 
+    Parameters
+    ----------
+    centroid : array_like
+        (3,) target point on the leaf, world frame, metres.
+    normal : array_like
+        (3,) unit leaf normal.
+    gap_m : float
+        Aperture-to-leaf distance, metres.
+    optic_offset_m : float
+        Distance from the tilt axis to the sensor aperture, metres.
+    pan_hint : float
+        Pan to stay close to (the angles are unwrapped to it), radians.
+
     Returns
     -------
     gimbal_centre : (3,) ndarray

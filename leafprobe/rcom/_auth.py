@@ -102,7 +102,13 @@ def ensure_token(path: str | Path) -> str:
 
 def client_token(token_file: str | Path | None) -> str | None:
     """The token a client sends: from ``token_file`` if given (it must exist), else from the
-    default file if it exists, else None (no token: fine against a loopback end-point without one)."""
+    default file if it exists, else None (no token: fine against a loopback end-point without one).
+
+    Parameters
+    ----------
+    token_file : str or Path, optional
+        The token file (None: the default token file, if it exists).
+    """
     if token_file is not None:
         return read_token(token_file)
     path = default_token_path()
@@ -115,7 +121,13 @@ def auth_headers(token: str | None) -> dict[str, str]:
 
 
 def is_loopback(host: str) -> bool:
-    """Whether binding ``host`` keeps the end-point on this machine."""
+    """Whether binding ``host`` keeps the end-point on this machine.
+
+    Parameters
+    ----------
+    host : str
+        Host name or address.
+    """
     h = host.strip().strip("[]").lower()
     if h == "localhost":
         return True
@@ -137,7 +149,7 @@ def _presented_token(headers: Mapping[str, Any]) -> str | None:
 class AccessPolicy:
     """What a server accepts at the handshake.
 
-    Attributes
+    Parameters
     ----------
     token : str, optional
         The shared secret; a client presenting it "holds the token".

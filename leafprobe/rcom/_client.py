@@ -22,7 +22,6 @@ import logging
 import threading
 from typing import Any
 
-from leafprobe.rcom._auth import auth_headers
 from leafprobe.rcom._errors import (
     INVALID_PARAMS,
     INVALID_RESPONSE,
@@ -35,45 +34,14 @@ from leafprobe.rcom._errors import (
     RcomTimeoutError,
     error_from_response,
 )
-from leafprobe.rcom._loop import LoopThread, ws_uri
+from leafprobe.rcom._connect import connect_ws
+from leafprobe.rcom._loop import LoopThread
+from leafprobe.rcom._registry import lookup
 from leafprobe.rcom._server import MAX_FRAME_BYTES
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RcomClient", "connect_ws"]
-
-
-async def connect_ws(address: str, timeout_s: float, *, token: str | None = None) -> Any:
-    """Open a WebSocket to ``HOST:PORT`` as librcom peers expect it (no compression, no proxy),
-    with the ``Authorization: Bearer`` header when ``token`` is given.
-
-    Raises
-    ------
-    RcomAuthError
-        The end-point refused the handshake (token, Origin, connection cap); the message says why.
-    """
-    from websockets.asyncio.client import connect
-    from websockets.exceptions import InvalidStatus
-
-    uri = ws_uri(address)
-    try:
-        return await asyncio.wait_for(
-            connect(uri, compression=None, proxy=None, ping_interval=None, max_size=MAX_FRAME_BYTES,
-                    open_timeout=timeout_s, user_agent_header=None, additional_headers=auth_headers(token)),
-            timeout_s,
-        )
-    except InvalidStatus as err:
-        status = err.response.status_code
-        reason = err.response.body.decode("utf-8", "replace").strip()[:300] if err.response.body else ""
-        raise RcomAuthError(f"{uri} refused the connection (HTTP {status}): {reason or err}", status=status,
-                            code=LINK_CLOSED) from None
-    except asyncio.TimeoutError:
-        raise RcomTimeoutError(f"connecting to {uri} timed out after {timeout_s:.1f} s",
-                               code=RECEIVE_TIMEOUT) from None
-    except OSError as err:
-        raise RcomConnectionError(f"cannot connect to {uri}: {err}", code=LINK_CLOSED) from None
-    except Exception as err:  # websockets.InvalidHandshake, InvalidURI, ...
-        raise RcomConnectionError(f"cannot open a WebSocket to {uri}: {err}", code=LINK_CLOSED) from None
+__all__ = ["RcomClient"]
 
 
 class RcomClient:
@@ -223,8 +191,6 @@ class RcomClient:
     async def _open_topic(self, timeout: float) -> Any:
         """Look the topic up and connect; on a re-connection, keep looking until ``timeout`` (the
         node may be restarting: its old entry gone, its new one not there yet)."""
-        from leafprobe.rcom._registry import lookup
-
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout
         while True:

@@ -62,7 +62,19 @@ DEVICE_TIMEOUT = 4  #: the device did not finish the command within the node's t
 
 
 class RcomError(DeviceError):
-    """An RCOM call failed. ``code`` is the RCOM/JSON-RPC error code, ``method`` the method called."""
+    """An RCOM call failed. ``code`` is the RCOM/JSON-RPC error code, ``method`` the method called.
+
+    Parameters
+    ----------
+    message : str
+        What failed.
+    code : int
+        RCOM/JSON-RPC error code.
+    method : str, optional
+        The method called.
+    data : object, optional
+        The error's ``data`` field (e.g. the leafprobe error type a node named).
+    """
 
     def __init__(self, message: str, *, code: int, method: str | None = None, data: Any = None) -> None:
         super().__init__(message)
@@ -81,7 +93,19 @@ class RcomConnectionError(RcomError):
 
 class RcomAuthError(RcomConnectionError):
     """The end-point refused the handshake: no or wrong token (HTTP 401), a browser ``Origin``
-    (403), or too many connections (503). ``status`` is the HTTP status."""
+    (403), or too many connections (503). ``status`` is the HTTP status.
+
+    Parameters
+    ----------
+    message : str
+        Why the handshake was refused.
+    status : int
+        The HTTP status of the refusal.
+    code : int
+        RCOM error code.
+    method : str, optional
+        The method called, if any.
+    """
 
     def __init__(self, message: str, *, status: int, code: int = -32606, method: str | None = None) -> None:
         super().__init__(message, code=code, method=method)
@@ -150,6 +174,11 @@ def device_error_from(err: RcomError) -> LeafprobeError:
     A node adds ``data.type`` (e.g. ``"WorkspaceLimitError"``, ``"PositionLostError"``) to its
     errors; a device backend re-raises that class so callers see the same errors as with a local
     device. Without a known type the :class:`RcomError` itself is returned.
+
+    Parameters
+    ----------
+    err : RcomError
+        The failed call's error.
     """
     kind = err.data.get("type") if isinstance(err.data, dict) else None
     cls = _DEVICE_ERRORS.get(kind) if isinstance(kind, str) else None

@@ -47,7 +47,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from leafprobe.rcom._auth import DEFAULT_MAX_CONNECTIONS, AccessPolicy
-from leafprobe.rcom._errors import LINK_CLOSED, RECEIVE_TIMEOUT, RcomConnectionError, RcomError, RcomTimeoutError
+from leafprobe.rcom._connect import connect_ws
+from leafprobe.rcom._errors import (LINK_CLOSED, RECEIVE_TIMEOUT, RcomAuthError, RcomConnectionError, RcomError,
+                                   RcomTimeoutError)
 from leafprobe.rcom._json import FrameError, loads_frame
 from leafprobe.rcom._loop import LoopThread, close_server, parse_address
 
@@ -350,9 +352,6 @@ async def _ask(ws: Any, message: dict, timeout_s: float) -> dict:
 
 
 async def _connect_registry(registry: str, timeout_s: float, token: str | None) -> Any:
-    from leafprobe.rcom._client import connect_ws
-    from leafprobe.rcom._errors import RcomAuthError
-
     try:
         return await connect_ws(registry, timeout_s, token=token)
     except RcomAuthError:

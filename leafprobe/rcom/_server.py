@@ -64,7 +64,15 @@ MAX_FRAME_BYTES = 16 * 1024 * 1024
 
 
 class InvalidParams(RcomError, ValueError):
-    """Raised by a handler to refuse its parameters (-32602) before doing anything."""
+    """Raised by a handler to refuse its parameters (-32602) before doing anything.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong with the parameters.
+    data : object, optional
+        Sent as the error's ``data``.
+    """
 
     def __init__(self, message: str, *, data: Any = None) -> None:
         super().__init__(message, code=INVALID_PARAMS, data=data)
@@ -74,7 +82,7 @@ class InvalidParams(RcomError, ValueError):
 class Method:
     """One entry of a server's method table.
 
-    Attributes
+    Parameters
     ----------
     name : str
         The RCOM method name (``"cnc-moveto"``).

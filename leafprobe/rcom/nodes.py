@@ -17,7 +17,7 @@ length of the motion and its speed); ``cnc-estop`` runs beside the device worker
 behind the motion it is meant to stop.
 
 The command line (``leafprobe node registry|cnc|gimbal``) is in :mod:`leafprobe.cli._node`; the
-device openers for ``--device sim|URL`` are in :mod:`leafprobe.rcom._openers`.
+device openers for ``--device sim|URL`` are in :mod:`leafprobe.devices.node_openers`.
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ from typing import Any, Callable, Generic, Iterator, Sequence, TypeVar
 
 import numpy as np
 
-from leafprobe.errors import DeviceNotConnectedError, DeviceTimeoutError
+from leafprobe.errors import DeviceNotConnectedError, DeviceTimeoutError, ProtocolError
 from leafprobe.geometry import Workspace
-from leafprobe.rcom import _methods as M
+from leafprobe.rcom import methods as M
 from leafprobe.rcom._auth import AccessPolicy
 from leafprobe.rcom._errors import DEVICE_LOST, RcomError
 from leafprobe.rcom._loop import parse_address
@@ -432,8 +432,6 @@ def gimbal_methods(gimbal: DeviceGuard, camera: DeviceGuard | None = None,
             return {"id": fluorometer.call(lambda f: str(f.identify()))}
 
         def parse_protocol(params: dict) -> Any:
-            from leafprobe.errors import ProtocolError
-
             raw = params.get("protocol")
             try:
                 return FluorescenceProtocol.from_dict(raw, source=f"{M.FLUO_RUN_PROTOCOL}: protocol")
@@ -517,10 +515,14 @@ def serve_node(methods: Sequence[Method], *, topic: str, host: str = "127.0.0.1"
         Set it (e.g. from a signal handler) to stop the node.
     on_ready : callable, optional
         Called with the registered ``HOST:PORT`` once the node is reachable and registered.
+    registry_wait_s : float
+        How long to wait for the registry at start, seconds.
     policy : AccessPolicy, optional
         Who may connect to the node (see :func:`leafprobe.rcom._auth.server_auth`).
     token : str, optional
         The rig's token, sent to the registry.
+    heartbeat_s : float
+        Period of the registration's heartbeat, seconds.
 
     Raises
     ------
@@ -549,6 +551,23 @@ def local_node(methods: Sequence[Method], *, topic: str, registry: str, host: st
 
     The in-process twin of ``leafprobe node ...``: registers (with a heartbeat) on entry,
     unregisters and stops on exit.
+
+    Parameters
+    ----------
+    methods : sequence of Method
+        The method table.
+    topic : str
+        Topic registered.
+    registry : str
+        ``HOST:PORT`` of the registry.
+    host : str
+        Address the node binds.
+    port : int
+        Port (0: any free one).
+    policy : AccessPolicy, optional
+        Who may connect (default: loopback, no token).
+    token : str, optional
+        The token sent to the registry.
 
     Yields
     ------

@@ -37,7 +37,7 @@ __all__ = ["Prior", "Posterior", "fit_posterior"]
 class Prior:
     """Prior of the hierarchical model, in units of the indicator.
 
-    Attributes
+    Parameters
     ----------
     mean : float
         Expected plant mean μ₀.
@@ -95,7 +95,7 @@ class Prior:
 class Posterior:
     """Fitted model (see the module docstring); arrays are per leaf, shape (L,).
 
-    Attributes
+    Parameters
     ----------
     mu, mu_var : float
         Plant mean μ and its posterior variance.

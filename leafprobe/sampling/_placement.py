@@ -36,7 +36,7 @@ RESTARTS = 30
 class Placement:
     """The advice.
 
-    Attributes
+    Parameters
     ----------
     leaves : (N,) int ndarray
         Indices of the chosen leaves (into the input), sorted by their mean.

@@ -45,7 +45,7 @@ _GH_W = _GH_W / _GH_W.sum()
 class SamplingPlan:
     """What to sample, under which limits.
 
-    Attributes
+    Parameters
     ----------
     positions_m : (L, K, 3) array_like
         World position (metres) of candidate location k of leaf i; a row of NaN = not available
@@ -92,7 +92,7 @@ class SamplingPlan:
 class Decision:
     """The policy's answer.
 
-    Attributes
+    Parameters
     ----------
     stop : bool
         True: measure nothing more on this plant.
@@ -115,7 +115,15 @@ class Decision:
 
 
 def target_uncertainty(post: Posterior, target: str) -> float:
-    """The target's uncertainty under ``post`` (module docstring units)."""
+    """The target's uncertainty under ``post`` (module docstring units).
+
+    Parameters
+    ----------
+    post : Posterior
+        The posterior of the random-effects model.
+    target : str
+        ``"spread"`` or ``"ranking"``.
+    """
     if target == "spread":
         return float(spread(post.mean, post.var)[1])
     return float(ranking_discordance(post.mean, post.var))

@@ -2,7 +2,8 @@
 
 A leaf's state is not a preset: :func:`sample_leaf_physiology` draws the leaf's parameters
 (leaf-to-leaf variation) and then *simulates its light history* with the leaf model itself
-(:func:`leafprobe.sim.leaf_model.run_history`, the same equations that produce the traces). The
+(:func:`leafprobe.sim.leaf_model.run_history`, the same equations that produce the traces,
+compiled in :mod:`leafprobe.sim._kinetics`). The
 state variables at the end of the history are the leaf's state when the sensor starts a
 protocol. The model is :mod:`leafprobe.sim.leaf_model` (its docstring gives the equations).
 
@@ -47,6 +48,8 @@ import math
 from typing import Any
 
 import numpy as np
+
+from leafprobe.sim._kinetics import run_history
 
 __all__ = [
     "sample_leaf_physiology",
@@ -181,7 +184,15 @@ def default_params(state: str = "dark-acclimated") -> dict[str, float]:
 
 def history_steps(name: str, rng: np.random.Generator | None = None) -> list[list[float]]:
     """The light steps of a history, ``[[duration_s, umol], ...]``; a high-light intensity is
-    drawn uniformly in 1000-1500 µmol m⁻² s⁻¹ (its mean 1250 without ``rng``)."""
+    drawn uniformly in 1000-1500 µmol m⁻² s⁻¹ (its mean 1250 without ``rng``).
+
+    Parameters
+    ----------
+    name : str
+        A history of :data:`HISTORIES`.
+    rng : numpy.random.Generator, optional
+        Draws the high-light intensity (default: its lowest value).
+    """
     name = _ALIASES.get(name, name)
     _check_state(name)
     hl = float(rng.uniform(*HIGH_LIGHT_UMOL)) if rng is not None else float(np.mean(HIGH_LIGHT_UMOL))
@@ -190,6 +201,11 @@ def history_steps(name: str, rng: np.random.Generator | None = None) -> list[lis
 
 def truth_of_state(p: dict[str, float]) -> dict[str, float]:
     """Quenching and Fv/Fm of a leaf in the state ``p`` (its ``n0``, ``z0``, ``d0``).
+
+    Parameters
+    ----------
+    p : dict of str to float
+        Leaf parameters with the state ``n0``, ``z0``, ``d0``.
 
     Returns
     -------
@@ -233,8 +249,6 @@ def sample_leaf_physiology(state: str, rng: np.random.Generator) -> dict:
     >>> phys["state"], 0.80 < phys["FvFm"] < 0.85
     ('dark-acclimated', True)
     """
-    from leafprobe.sim.leaf_model import run_history
-
     name = _ALIASES.get(state, state)
     p = default_params(name)
 

@@ -70,7 +70,7 @@ class Part(IntEnum):
 class LeafTruth:
     """Ground truth of one leaf (world frame, metres).
 
-    Attributes
+    Parameters
     ----------
     id : int
         Leaf id, equal to the ``face_leaf_id`` of its faces.
@@ -106,7 +106,7 @@ class LeafTruth:
 class Plant:
     """A generated plant with its pot and soil.
 
-    Attributes
+    Parameters
     ----------
     kind : str
         ``"pilea"`` or ``"chenopodium"``.

@@ -50,7 +50,7 @@ _SHADOW_TEXELS = 512
 class RenderResult:
     """One rendered view.
 
-    Attributes
+    Parameters
     ----------
     rgb : (H, W, 3) uint8 ndarray
         The picture.
@@ -79,7 +79,13 @@ class RenderResult:
 
 
 def encode_leaf_id_png(leaf_id: NDArray[np.int32]) -> bytes:
-    """16-bit greyscale PNG holding ``leaf_id + 1`` (0 = no leaf, k + 1 = leaf k)."""
+    """16-bit greyscale PNG holding ``leaf_id + 1`` (0 = no leaf, k + 1 = leaf k).
+
+    Parameters
+    ----------
+    leaf_id : (H, W) ndarray of int32
+        Leaf index per pixel, -1 where no leaf.
+    """
     from PIL import Image
 
     arr = np.asarray(leaf_id)
@@ -91,7 +97,13 @@ def encode_leaf_id_png(leaf_id: NDArray[np.int32]) -> bytes:
 
 
 def decode_leaf_id_png(data: bytes) -> NDArray[np.int32]:
-    """Inverse of :func:`encode_leaf_id_png`: (H, W) int32, -1 where no leaf."""
+    """Inverse of :func:`encode_leaf_id_png`: (H, W) int32, -1 where no leaf.
+
+    Parameters
+    ----------
+    data : bytes
+        The PNG's bytes.
+    """
     from PIL import Image
 
     with Image.open(io.BytesIO(data)) as im:

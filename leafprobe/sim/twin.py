@@ -24,9 +24,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.clock import Clock, SimClock
 from leafprobe.geometry import CameraIntrinsics, CameraPose, HeadKinematics
-from leafprobe.sim.plants import Part, Plant, generate_plant
+from leafprobe.sim.plants import Part, Plant, VARIED_KINDS, generate_plant
 from leafprobe.sim.render import Renderer, RenderResult
 from leafprobe.sim.variation import TwinVariation
+from leafprobe.errors import ConfigError
+from leafprobe.sim._movement import move_leaves
 
 if TYPE_CHECKING:
     from leafprobe.config import Config
@@ -43,7 +45,7 @@ DEFAULT_NOISE_SIGMA = 1.5
 class SensorHit:
     """What the fluorescence sensor's axis meets on the plant.
 
-    Attributes
+    Parameters
     ----------
     leaf_id : int
         The leaf hit (-1 when the axis meets a stem, the pot or the soil).
@@ -150,13 +152,9 @@ class DigitalTwin:
         intr = config.rig.intrinsics.to_intrinsics()
         if scale != 1.0:
             if not 0 < scale <= 4:
-                from leafprobe.errors import ConfigError
-
                 raise ConfigError(f"image scale must be in (0, 4], got {scale}")
             intr = intr.scaled(scale)
         if variation is None:
-            from leafprobe.sim.plants import VARIED_KINDS
-
             variation = plant in VARIED_KINDS
         if isinstance(variation, bool):
             variation = TwinVariation.draw(seed) if variation else TwinVariation.nominal(noise_sigma)
@@ -169,8 +167,6 @@ class DigitalTwin:
 
         The renderer and the sensor then see the moved plant.
         """
-        from leafprobe.sim._movement import move_leaves
-
         self.plant = move_leaves(self.plant, seed=seed, max_shift_m=max_shift_m, max_angle_deg=max_angle_deg)
         self.renderer = Renderer(self.plant, threads=self.renderer.threads, texture_seed=self.plant.seed)
 

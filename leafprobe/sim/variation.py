@@ -47,7 +47,7 @@ def _rotation(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
 class TwinVariation:
     """One scan's lighting, noise and camera-pose error.
 
-    Attributes
+    Parameters
     ----------
     light_dir : (3,) tuple of float
         Direction towards the main light, world frame (not necessarily unit).

@@ -39,7 +39,33 @@ COLOUR_KEYS = ("stress_ratio", "fv_fm", "phi_psii", "npq")
 @dataclass
 class LeafView:
     """One leaf: geometry from ``leaves.json``, numbers from ``analysis.json``, files from
-    ``measurements``."""
+    ``measurements``.
+
+    Parameters
+    ----------
+    id : int
+        Leaf id.
+    centroid_m : (3,) ndarray
+        Centroid, world frame, metres.
+    normal : (3,) ndarray
+        Unit normal.
+    area_m2 : float
+        Area, m².
+    values : dict of str to float
+        Fluorescence parameters (leaf means).
+    spreads : dict of str to float
+        Their spread between the leaf's locations.
+    flags : list of str
+        Quality flags of the analysis.
+    photo_jpeg : bytes, optional
+        The leaf photo.
+    traces : list of dict
+        The leaf's traces (time, counts, phase).
+    why_not_measured : str
+        Why the leaf has no traces, for a biologist ("" when it was measured).
+    locations_m : list of list of float
+        Measured locations, (M, 3) metres, world frame (from the traces' metadata, when recorded).
+    """
 
     id: int
     centroid_m: NDArray[np.float64]
@@ -64,7 +90,25 @@ class LeafView:
 
 @dataclass
 class ScanView:
-    """Everything the viewer shows of one scan (metres, world frame)."""
+    """Everything the viewer shows of one scan (metres, world frame).
+
+    Parameters
+    ----------
+    scan_id : str
+        The scan's id.
+    points : (N, 3) ndarray, optional
+        Subsampled point cloud, metres (None: no reconstruction yet).
+    instance : (N,) ndarray of int64, optional
+        Leaf id per point, -1 for the rest of the plant.
+    leaves : dict of int to LeafView
+        The leaves, by id.
+    plant : dict
+        The twin's plant record (kind, seed), empty for a real scan.
+    missing : list of str
+        What the scan lacks yet (the stages to run), said on the page.
+    base_z_m : float
+        Height of the plant's base, metres.
+    """
 
     scan_id: str
     points: NDArray[np.float64] | None = None
@@ -125,6 +169,8 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
     scan : Scan
     max_points : int
         Subsample the cloud to at most this many points (fixed ``seed``).
+    seed : int
+        Seed of the point subsampling.
 
     Returns
     -------

@@ -7,7 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leafprobe.fluorescence import load_protocol, simulate_trace
+from leafprobe.fluorescence import load_protocol
+
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
 
 #: PNG plots saved by tests (gitignored); look at them after a run.

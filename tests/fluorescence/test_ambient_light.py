@@ -8,7 +8,8 @@ import pytest
 
 from leafprobe.config import config_from_dict
 from leafprobe.devices.factory import open_fluorometer
-from leafprobe.fluorescence import analyze_trace, simulate_trace
+from leafprobe.fluorescence import analyze_trace
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
 
 

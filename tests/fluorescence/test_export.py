@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from leafprobe.cli import app
 from leafprobe.config import AnalyzeParams
-from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze, load_protocol
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
 from leafprobe.store import LEAVES, MEASUREMENTS, open_scan
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from leafprobe.errors import ProtocolError, TraceError
-from leafprobe.fluorescence import Trace, analyze_trace, simulate_trace
-from leafprobe.sim.leaf_model import SensorModel, simulate_leaf_trace, true_parameters
+from leafprobe.fluorescence import Trace, analyze_trace
+from leafprobe.sim.leaf_model import SensorModel, simulate_trace, true_parameters
 from leafprobe.sim.physiology import sample_leaf_physiology
 
 NOISE_LEVELS = [0.0, 0.5, 1.0, 2.0]
@@ -98,7 +98,7 @@ def test_nan_trace_is_an_error(stress, leaves):
 
 def test_clipped_flash_is_flagged_and_gives_no_number(stress, leaves):
     hot = SensorModel(gain_counts=120000.0)  # at zero gap the flash saturates the 16-bit detector
-    tr = simulate_leaf_trace(leaves[0], stress, gap_m=0.0, sensor=hot, rng=np.random.default_rng(0))
+    tr = simulate_trace(leaves[0], stress, gap_m=0.0, sensor=hot, rng=np.random.default_rng(0))
     assert tr.fluorescence.max() == 65535
     res = analyze_trace(tr)
     assert "clipped" in res.flags and "clipped:fm" in res.flags

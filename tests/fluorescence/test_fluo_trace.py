@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from leafprobe.errors import TraceError
-from leafprobe.fluorescence import Trace, parse_trace, read_trace, simulate_trace
+from leafprobe.fluorescence import Trace, parse_trace, read_trace
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from leafprobe.errors import InputDataError
-from leafprobe.fluorescence import analyze_trace, fit_light_curve, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze_trace, fit_light_curve, load_protocol
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.fluorescence._light_curve import eilers_peeters, platt
 from leafprobe.sim.leaf_model import simulate_states
 from leafprobe.sim.physiology import sample_leaf_physiology

@@ -8,7 +8,9 @@ import json
 
 import numpy as np
 
-from leafprobe.fluorescence import analyze_trace, simulate_trace
+from leafprobe.fluorescence import analyze_trace
+
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.fluorescence._plot import plot_light_curve, plot_traces, save_figure
 from leafprobe.sim.physiology import sample_leaf_physiology
 

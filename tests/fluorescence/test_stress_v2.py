@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from leafprobe.devices.ambit._segments import MAX_POINTS, MAX_SEGMENTS, encode_protocol
-from leafprobe.fluorescence import FluorescenceProtocol, analyze_trace, load_protocol, simulate_trace
+from leafprobe.fluorescence import FluorescenceProtocol, analyze_trace, load_protocol
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.leaf_model import fluorescence_yield, simulate_states
 from leafprobe.sim.physiology import sample_leaf_physiology
 

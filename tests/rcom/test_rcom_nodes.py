@@ -23,7 +23,7 @@ from leafprobe.devices.gimbal.frontend import Gimbal
 from leafprobe.devices.gimbal.sim import SimGimbal
 from leafprobe.geometry import Workspace
 from leafprobe.rcom import RcomClient, RcomError, RegistryServer
-from leafprobe.rcom._openers import RcomPositionSource
+from leafprobe.devices.node_openers import RcomPositionSource
 from leafprobe.rcom.nodes import DeviceGuard, cnc_methods, gimbal_methods, local_node
 from leafprobe.sim.twin import DigitalTwin
 

@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 from leafprobe.cli import app
 from leafprobe.config import AnalyzeParams
 from leafprobe.errors import InputDataError
-from leafprobe.fluorescence import analyze, analyze_trace, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze, analyze_trace, load_protocol
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sampling import advise_placement
 from leafprobe.sampling._placement import _loss
 from leafprobe.sim.physiology import sample_leaf_physiology

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from leafprobe.fluorescence import load_protocol, simulate_trace
+from leafprobe.fluorescence import load_protocol
+
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.fluorescence import formulas as F
 from leafprobe.sim.leaf_model import (SensorModel, fluorescence_yield, run_history, simulate_states,
                                       true_parameters)
@@ -178,9 +180,7 @@ def test_trace_counts_timing_noise_and_clipping():
     far = simulate_trace(leaf, stress, gap_m=0.005, noise=0.0)
     assert far.fluorescence.max() < 0.3 * near.fluorescence.max()
     hot = SensorModel(gain_counts=2e5)
-    from leafprobe.sim.leaf_model import simulate_leaf_trace
-
-    clipped = simulate_leaf_trace(leaf, stress, gap_m=0.0, sensor=hot, noise=0.0)
+    clipped = simulate_trace(leaf, stress, gap_m=0.0, sensor=hot, noise=0.0)
     assert clipped.fluorescence.max() == 65535
     with pytest.raises(ValueError, match="noise"):
         simulate_trace(leaf, stress, noise=-1)

@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze, load_protocol
+
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.io import encode_jpeg, encode_json, encode_point_cloud
 from leafprobe.sim.physiology import sample_leaf_physiology
 from leafprobe.store import LEAVES, MEASUREMENTS, POINTCLOUD, Database, open_scan

@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING
 
 from leafprobe.devices._base import require_connected
 from leafprobe.devices.ambit.base import FluorometerBackend
-from leafprobe.rcom import _methods as M
-from leafprobe.rcom._device import RcomDevice
+from leafprobe.rcom import methods as M
+from leafprobe.devices._rcom import RcomDevice
+from leafprobe.devices.ambit.serial import AmbitSelfTest
 
 if TYPE_CHECKING:
     from leafprobe.config import RcomBackend, RigConfig
-    from leafprobe.devices.ambit.serial import AmbitSelfTest
     from leafprobe.fluorescence import FluorescenceProtocol, Trace
 
 __all__ = ["RcomFluorometer"]
@@ -28,6 +28,8 @@ class RcomFluorometer(RcomDevice, FluorometerBackend):
     ----------
     topic, registry, timeout_s
         Where the node is (see :class:`~leafprobe.config.RcomBackend`).
+    name : str
+        Device name in messages and logs.
     """
 
     def __init__(self, *, topic: str = "gimbal", registry: str = "127.0.0.1:10101", timeout_s: float = 10.0,
@@ -48,8 +50,6 @@ class RcomFluorometer(RcomDevice, FluorometerBackend):
     @require_connected
     def self_test(self) -> "AmbitSelfTest | None":
         """The node's sensor's own chip check (``fluo:self-test``); None when its sensor has none."""
-        from leafprobe.devices.ambit.serial import AmbitSelfTest
-
         answer = self._call(M.FLUO_SELF_TEST, timeout_s=max(self.timeout_s, 30.0))
         return AmbitSelfTest.from_dict(answer["result"]) if answer.get("supported") else None
 

@@ -94,7 +94,19 @@ class _Rejected(Exception):
 
 @dataclass(frozen=True)
 class AmbitHello:
-    """What ``hello`` told: the device name and, from firmware 0.1.0 on, the version."""
+    """What ``hello`` told: the device name and, from firmware 0.1.0 on, the version.
+
+    Parameters
+    ----------
+    line : str
+        The answer as received.
+    name : str
+        Device name.
+    firmware : str or None
+        Firmware version (None before 0.1.0).
+    tokens : dict of str to str
+        Every ``key=value`` token of the answer.
+    """
 
     line: str
     name: str
@@ -109,6 +121,11 @@ def parse_hello(line: str) -> AmbitHello | None:
     'Name Here'
     >>> parse_hello("NEW ambit Ready FW:0.1.0").firmware
     '0.1.0'
+
+    Parameters
+    ----------
+    line : str
+        One received line.
     """
     m = _HELLO.fullmatch(line.strip())
     if m is None:
@@ -119,7 +136,17 @@ def parse_hello(line: str) -> AmbitHello | None:
 
 @dataclass(frozen=True)
 class ChipCheck:
-    """One chip's line of the ``check`` self-test."""
+    """One chip's line of the ``check`` self-test.
+
+    Parameters
+    ----------
+    chip : str
+        The chip's name.
+    ok : bool
+        Whether it passed.
+    detail : str
+        What the firmware said about it.
+    """
 
     chip: str
     ok: bool
@@ -130,7 +157,7 @@ class ChipCheck:
 class AmbitSelfTest:
     """The sensor's own ``check`` of its chips.
 
-    Attributes
+    Parameters
     ----------
     chips : dict of str to ChipCheck
         ``ADPD`` (fluorescence front end), ``AS7341`` (spectrometer/PAR), ``MLX90632`` (leaf
@@ -191,7 +218,15 @@ class AmbitSelfTest:
 @dataclass(frozen=True)
 class AmbitPar:
     """``get_par``: the raw PAR (µmol m⁻² s⁻¹ before the device's calibration factor) and the
-    AS7341's 10 channel counts."""
+    AS7341's 10 channel counts.
+
+    Parameters
+    ----------
+    par_raw : float
+        PAR before the device's calibration factor, µmol m⁻² s⁻¹.
+    channels : tuple of int
+        Raw counts of the light sensor's channels.
+    """
 
     par_raw: float
     channels: tuple[int, ...]
@@ -200,7 +235,17 @@ class AmbitPar:
 @dataclass(frozen=True)
 class AmbitTemperatures:
     """``temp``: the MLX90632's object (leaf) and ambient temperatures and the uncorrected object
-    temperature, °C."""
+    temperature, °C.
+
+    Parameters
+    ----------
+    leaf_c : float
+        Object (leaf) temperature, °C.
+    ambient_c : float
+        Ambient (sensor die) temperature, °C.
+    leaf_raw_c : float
+        Object temperature before the emissivity correction, °C.
+    """
 
     leaf_c: float
     ambient_c: float

@@ -3,7 +3,7 @@
 On ``run(protocol)`` the sensor's ray (``HeadKinematics.sensor_ray`` at the twin's current CNC
 position and gimbal angles) is cast into the plant; the leaf it hits, the aperture-to-leaf gap,
 the angle to the leaf's normal and the point's leaf-local coordinates go to
-:func:`leafprobe.fluorescence.simulate_trace` with that leaf's ground-truth physiology. A sensor
+:func:`leafprobe.sim.leaf_model.simulate_trace` with that leaf's ground-truth physiology. A sensor
 facing no leaf (the stem, the pot, or nothing within 1 m) records the measuring light's
 background only: a trace the analysis flags as low signal. The protocol's duration passes on the
 twin's clock.
@@ -23,6 +23,7 @@ import numpy as np
 
 from leafprobe.devices._base import require_connected
 from leafprobe.devices.ambit.base import FluorometerBackend
+from leafprobe.devices.ambit._segments import encode_protocol
 
 logger = logging.getLogger(__name__)
 
@@ -70,8 +71,6 @@ class SimFluorometer(FluorometerBackend):
     def check(self, protocol) -> None:
         """The real sensor's limits: the protocol must encode into Ambit runs (segments of at most
         1999 points, the default actinic calibration); raises ProtocolError otherwise."""
-        from leafprobe.devices.ambit._segments import encode_protocol
-
         encode_protocol(protocol)
 
     @require_connected
@@ -81,7 +80,7 @@ class SimFluorometer(FluorometerBackend):
     @require_connected
     def run(self, protocol):
         """Measure now with ``protocol``; returns a :class:`~leafprobe.fluorescence.Trace`."""
-        from leafprobe.fluorescence import simulate_trace
+        from leafprobe.sim.leaf_model import simulate_trace
         from leafprobe.sim.physiology import sample_leaf_physiology
 
         hit = self.twin.sensor_target()

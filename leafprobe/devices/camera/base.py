@@ -15,7 +15,8 @@ __all__ = ["CameraBackend"]
 
 class CameraBackend(DeviceBase, abc.ABC):
     """A camera driver on the gimbal head; the :class:`~leafprobe.devices.camera.frontend.Camera`
-    frontend checks the arguments and what comes back."""
+    frontend checks the arguments and what comes back.
+    """
 
     @property
     @abc.abstractmethod

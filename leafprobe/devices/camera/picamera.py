@@ -66,7 +66,21 @@ def import_picamera2() -> Any:
 
 @dataclass(frozen=True)
 class LockedSettings:
-    """What the camera is locked to for the scan (SI: exposure in seconds)."""
+    """What the camera is locked to for the scan (SI: exposure in seconds).
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time, seconds.
+    analogue_gain : float
+        Sensor analogue gain.
+    colour_gains : (float, float)
+        Red and blue white-balance gains.
+    lens_position_dpt : float or None
+        Focus, dioptres (None: fixed-focus lens).
+    source : dict of str to str
+        Per setting, where it came from (``"config"`` or ``"auto"``).
+    """
 
     exposure_s: float
     analogue_gain: float
@@ -80,7 +94,25 @@ class LockedSettings:
 
 @dataclass(frozen=True)
 class FrameMetadata:
-    """The metadata of one still (SI units; None when the camera does not report it)."""
+    """The metadata of one still (SI units; None when the camera does not report it).
+
+    Parameters
+    ----------
+    exposure_s : float
+        Exposure time, seconds.
+    analogue_gain : float
+        Sensor analogue gain.
+    digital_gain : float or None
+        Digital gain.
+    colour_gains : (float, float) or None
+        Red and blue white-balance gains.
+    lens_position_dpt : float or None
+        Focus, dioptres.
+    sensor_temperature_c : float or None
+        Sensor temperature, °C.
+    sensor_timestamp_ns : int or None
+        Sensor timestamp of the frame, nanoseconds.
+    """
 
     exposure_s: float
     analogue_gain: float

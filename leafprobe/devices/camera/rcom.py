@@ -12,13 +12,13 @@ from leafprobe.devices._base import require_connected
 from leafprobe.devices.camera.base import CameraBackend
 from leafprobe.errors import DeviceError
 from leafprobe.geometry import CameraIntrinsics
-from leafprobe.rcom import _methods as M
-from leafprobe.rcom._device import RcomDevice
-from leafprobe.rcom._errors import RcomMethodNotFoundError
+from leafprobe.rcom import methods as M
+from leafprobe.devices._rcom import RcomDevice
+from leafprobe.rcom import RcomMethodNotFoundError
+from leafprobe.devices.camera.picamera import FrameMetadata
 
 if TYPE_CHECKING:
     from leafprobe.config import RcomBackend, RigConfig
-    from leafprobe.devices.camera.picamera import FrameMetadata
 
 __all__ = ["RcomCamera"]
 
@@ -35,6 +35,8 @@ class RcomCamera(RcomDevice, CameraBackend):
         Used when the node does not report its own (``camera:get-camera-info``).
     quality : int
         JPEG quality asked for by :meth:`grab`.
+    name : str
+        Device name in messages and logs.
     """
 
     def __init__(self, *, topic: str = "gimbal", registry: str = "127.0.0.1:10101", timeout_s: float = 10.0,
@@ -69,8 +71,6 @@ class RcomCamera(RcomDevice, CameraBackend):
     @property
     def last_metadata(self) -> "FrameMetadata | None":
         """The node camera's metadata of its last still (a Pi camera), else None."""
-        from leafprobe.devices.camera.picamera import FrameMetadata
-
         if not self.connected:
             return None
         try:

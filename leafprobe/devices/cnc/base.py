@@ -23,7 +23,7 @@ __all__ = ["CNCBackend", "CNCLimits"]
 class CNCLimits:
     """What the machine itself allows, read by the backend at connect.
 
-    Attributes
+    Parameters
     ----------
     max_speed_m_s : float
         Fastest feed, m/s.

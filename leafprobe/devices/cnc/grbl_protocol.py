@@ -69,7 +69,13 @@ _ALARM = re.compile(r"ALARM:(\d+)")
 
 
 def describe_error(code: int) -> str:
-    """``error:N (meaning)``."""
+    """``error:N (meaning)``.
+
+    Parameters
+    ----------
+    code : int
+        grbl's error code.
+    """
     return f"error:{code} ({GRBL_ERRORS.get(code, 'see grbl error codes')})"
 
 
@@ -78,7 +84,7 @@ def describe_error(code: int) -> str:
 class GrblStatus:
     """A parsed grbl status report.
 
-    Attributes
+    Parameters
     ----------
     state : str
         ``Idle``, ``Run``, ``Hold``, ``Jog``, ``Alarm``, ``Door``, ``Check``, ``Home`` or ``Sleep``.
@@ -161,14 +167,26 @@ class Ok:
 
 @dataclass(frozen=True)
 class Error:
-    """``error:N``: the oldest unacknowledged line was rejected."""
+    """``error:N``: the oldest unacknowledged line was rejected.
+
+    Parameters
+    ----------
+    code : int
+        grbl's error code.
+    """
 
     code: int
 
 
 @dataclass(frozen=True)
 class Alarm:
-    """``ALARM:N``: a critical event; the position is lost."""
+    """``ALARM:N``: a critical event; the position is lost.
+
+    Parameters
+    ----------
+    code : int
+        grbl's alarm code.
+    """
 
     code: int
 
@@ -180,21 +198,41 @@ class Banner:
 
 @dataclass(frozen=True)
 class Status:
-    """A status report (the answer to ``?``)."""
+    """A status report (the answer to ``?``).
+
+    Parameters
+    ----------
+    report : GrblStatus
+        The parsed report.
+    """
 
     report: GrblStatus
 
 
 @dataclass(frozen=True)
 class Message:
-    """A bracketed feedback message (``[GC:...]``, ``[OPT:...]``, ``[MSG:...]``), brackets removed."""
+    """A bracketed feedback message (``[GC:...]``, ``[OPT:...]``, ``[MSG:...]``), brackets removed.
+
+    Parameters
+    ----------
+    text : str
+        The message without its brackets.
+    """
 
     text: str
 
 
 @dataclass(frozen=True)
 class Setting:
-    """One ``$N=value`` line of ``$$``."""
+    """One ``$N=value`` line of ``$$``.
+
+    Parameters
+    ----------
+    number : int
+        Setting number ``N`` of ``$N``.
+    value : float
+        Its value.
+    """
 
     number: int
     value: float
@@ -202,7 +240,13 @@ class Setting:
 
 @dataclass(frozen=True)
 class Garbage:
-    """A line that is none of the above (a garbled one)."""
+    """A line that is none of the above (a garbled one).
+
+    Parameters
+    ----------
+    text : str
+        The line as received.
+    """
 
     text: str
 
@@ -211,7 +255,13 @@ Event = Union[Ok, Error, Alarm, Banner, Status, Message, Setting, Garbage]
 
 
 def parse_line(line: str) -> Event:
-    """The event one received line (terminator and padding stripped) stands for."""
+    """The event one received line (terminator and padding stripped) stands for.
+
+    Parameters
+    ----------
+    line : str
+        One received line.
+    """
     if line == "ok":
         return Ok()
     if not line:
@@ -246,7 +296,7 @@ REQUIRED_SETTINGS = (110, 111, 112, 120, 121, 122, 130, 131, 132)
 class GrblSettings:
     """The machine as grbl's ``$$`` describes it. Units in the names (mm, mm/min, mm/s²).
 
-    Attributes
+    Parameters
     ----------
     max_rate_mm_min : (3,) ndarray
         ``$110``-``$112``.

@@ -50,7 +50,13 @@ class Desync(Exception):
 
 
 class Rejected(Exception):
-    """grbl answered ``error:N`` to a line of the batch."""
+    """grbl answered ``error:N`` to a line of the batch.
+
+    Parameters
+    ----------
+    code : int
+        grbl's error code.
+    """
 
     def __init__(self, code: int) -> None:
         super().__init__(code)

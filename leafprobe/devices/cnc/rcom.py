@@ -16,9 +16,9 @@ from numpy.typing import NDArray
 from leafprobe.devices._base import require_connected
 from leafprobe.devices.cnc.base import CNCBackend, CNCLimits
 from leafprobe.geometry import Workspace
-from leafprobe.rcom import _methods as M
-from leafprobe.rcom._device import RcomDevice, translate_errors
-from leafprobe.rcom._errors import RcomMethodNotFoundError
+from leafprobe.rcom import methods as M
+from leafprobe.devices._rcom import RcomDevice, translate_errors
+from leafprobe.rcom import RcomMethodNotFoundError
 
 if TYPE_CHECKING:
     from leafprobe.config import RcomBackend, RigConfig
@@ -36,6 +36,8 @@ class RcomCNC(RcomDevice, CNCBackend):
     max_speed_m_s : float
         Maximum speed assumed when the node does not report one (a ROMI node without
         ``cnc-get-info``), m/s.
+    name : str
+        Device name in messages and logs.
     """
 
     def __init__(self, *, topic: str = "cnc", registry: str = "127.0.0.1:10101", timeout_s: float = 10.0,

@@ -11,7 +11,8 @@ __all__ = ["GimbalBackend"]
 
 class GimbalBackend(DeviceBase, abc.ABC):
     """A pan/tilt driver. Device angles in radians, already checked by the
-    :class:`~leafprobe.devices.gimbal.frontend.Gimbal` frontend (finite, within its ranges, homed)."""
+    :class:`~leafprobe.devices.gimbal.frontend.Gimbal` frontend (finite, within its ranges, homed).
+    """
 
     @property
     @abc.abstractmethod

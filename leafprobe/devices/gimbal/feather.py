@@ -81,12 +81,11 @@ class FeatherGimbal(GimbalBackend):
     ----------
     port : str
         Serial device or pyserial URL (``socket://127.0.0.1:PORT`` for the simulator).
-    pan_steps_per_rev, tilt_steps_per_rev : int
-        Motor steps per motor revolution (400: 0.9° steppers).
-    pan_microsteps, tilt_microsteps : int
-        Microsteps per step (1: the firmware's DOUBLE stepping).
-    pan_gear, tilt_gear : float
-        Motor revolutions per axis revolution (pan 5:1, tilt direct).
+    pan_steps_per_rev, pan_microsteps, pan_gear : int, int, float
+        Pan motor steps per motor revolution (400: 0.9° steppers), microsteps per step (1: the
+        firmware's DOUBLE stepping), and motor revolutions per axis revolution (5:1).
+    tilt_steps_per_rev, tilt_microsteps, tilt_gear : int, int, float
+        The same for tilt (direct drive).
     rpm : float
         Motor speed of the firmware, used for the move timeouts.
     pan_homing : bool

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING
 from leafprobe.devices._base import require_connected
 from leafprobe.devices.gimbal.base import GimbalBackend
 from leafprobe.errors import PositionLostError
-from leafprobe.rcom import _methods as M
-from leafprobe.rcom._device import RcomDevice
+from leafprobe.rcom import methods as M
+from leafprobe.devices._rcom import RcomDevice
 
 if TYPE_CHECKING:
     from leafprobe.config import RcomBackend, RigConfig
@@ -29,6 +29,8 @@ class RcomGimbal(RcomDevice, GimbalBackend):
         Where the node is (see :class:`~leafprobe.config.RcomBackend`).
     move_timeout_s : float
         Timeout of a move or homing, seconds.
+    name : str
+        Device name in messages and logs.
     """
 
     def __init__(self, *, topic: str = "gimbal", registry: str = "127.0.0.1:10101", timeout_s: float = 10.0,

@@ -79,6 +79,19 @@ def serve_fake_gimbal(
 
     Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeGimbal`
     (``pan_switch``, ``start_steps``, stepper geometry).
+
+    Parameters
+    ----------
+    faults : FaultConfig, optional
+        Faults to inject (default: none).
+    speedup : float
+        How much faster than real time the firmware's clock runs.
+    pty : bool
+        Serve on a pseudo-terminal (a ``/dev/pts/N`` path) instead of a TCP socket.
+    port : int
+        TCP port (0: any free one).
+    **kwargs
+        Passed to :class:`FakeGimbal`.
     """
     return _serve(FakeGimbal(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
 
@@ -90,5 +103,18 @@ def serve_fake_ambit(
 
     Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeAmbit`
     (``physiology``, ``seed``, ``calibration``, ``model``).
+
+    Parameters
+    ----------
+    faults : FaultConfig, optional
+        Faults to inject (default: none).
+    speedup : float
+        How much faster than real time the firmware's clock runs.
+    pty : bool
+        Serve on a pseudo-terminal (a ``/dev/pts/N`` path) instead of a TCP socket.
+    port : int
+        TCP port (0: any free one).
+    **kwargs
+        Passed to :class:`FakeAmbit`.
     """
     return _serve(FakeAmbit(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)

@@ -61,7 +61,15 @@ class FaultConfig:
 
 @dataclass
 class FaultInjector:
-    """Draws faults for one simulator (thread-safe) and counts them in :attr:`counts`."""
+    """Draws faults for one simulator (thread-safe) and counts them in :attr:`counts`.
+
+    Parameters
+    ----------
+    config : FaultConfig
+        The fault rates.
+    counts : collections.Counter
+        Faults injected so far, per kind.
+    """
 
     config: FaultConfig = field(default_factory=FaultConfig)
     counts: Counter = field(default_factory=Counter)

@@ -43,7 +43,7 @@ run; ``env`` holds the leaf and ambient temperatures in 0.01 °C; ``s_730``/``r_
 values for type-1 segments; ``sun``/``leaf`` one value per point (subsampling 1), one per 8
 points (2) or none (0).
 
-The traces come from :func:`leafprobe.fluorescence.simulate_trace` with a leaf from
+The traces come from :func:`leafprobe.sim.leaf_model.simulate_trace` with a leaf from
 :func:`leafprobe.sim.physiology.sample_leaf_physiology` (``dark-acclimated`` by default), run
 over the light history since the sensor last rested ``rest_s`` seconds, so that a protocol split
 across runs sees one continuous leaf. The LED's true calibration is ``calibration`` (bytes to
@@ -128,7 +128,19 @@ class AmbitReadings:
 
 @dataclass
 class AmbitRunRecord:
-    """What the simulated sensor really did in one run."""
+    """What the simulated sensor really did in one run.
+
+    Parameters
+    ----------
+    segments : list of tuple of int
+        The protocol segments the sensor ran.
+    values : dict of str to list of int
+        The raw values it sent, per channel.
+    corrupted : bool
+        Whether a fault corrupted the answer.
+    start_time : float
+        Clock time the run started, seconds.
+    """
 
     segments: list[tuple[int, ...]]
     values: dict[str, list[int]]
@@ -163,13 +175,13 @@ class FakeAmbit(FirmwareSim):
     name, firmware, device_id : str
         Identity strings; the name may hold spaces. ``firmware`` below ``0.1.0`` selects the older
         console generation (see the module docstring).
-    readings : AmbitReadings, optional
-        What the chips read outside runs (default: :class:`AmbitReadings` with noisy temperatures).
     rest_s : float
         Light history is forgotten after this long without a run (the leaf re-acclimates).
     model : {"physiology", "simple"}
-        ``physiology``: the Kitajima-Butler leaf of :func:`leafprobe.fluorescence.simulate_trace`
+        ``physiology``: the Kitajima-Butler leaf of :func:`leafprobe.sim.leaf_model.simulate_trace`
         (when importable); ``simple``: a cheap saturating response, for protocol-level tests.
+    readings : AmbitReadings, optional
+        What the chips read outside runs (default: :class:`AmbitReadings` with noisy temperatures).
     clock : Clock, optional
         Time base (default: virtual time).
     faults : FaultConfig, optional
@@ -368,7 +380,8 @@ class FakeAmbit(FirmwareSim):
         new = [(s.n, s.f, self._umol(s.actinic)) for s in segs]
         total_new = sum(n for n, _, _ in new)
         try:
-            from leafprobe.fluorescence import FluorescenceProtocol, Phase, simulate_trace
+            from leafprobe.fluorescence import FluorescenceProtocol, Phase
+            from leafprobe.sim.leaf_model import simulate_trace
         except ImportError:
             simulate_trace = None
         if simulate_trace is not None and self.physiology is not None and self.model == "physiology":

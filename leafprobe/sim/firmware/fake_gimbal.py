@@ -45,12 +45,11 @@ class FakeGimbal(FirmwareSim):
 
     Parameters
     ----------
-    pan_steps_per_rev, tilt_steps_per_rev : int
-        Motor steps per motor revolution.
-    pan_microsteps, tilt_microsteps : int
-        Microsteps per step.
-    pan_gear, tilt_gear : float
-        Motor revolutions per axis revolution (pan 5:1).
+    pan_steps_per_rev, pan_microsteps, pan_gear : int, int, float
+        Pan motor steps per motor revolution, microsteps per step, and motor revolutions per
+        axis revolution (5:1).
+    tilt_steps_per_rev, tilt_microsteps, tilt_gear : int, int, float
+        The same for tilt.
     rpm : float
         Motor speed during moves.
     pan_switch : bool

@@ -75,10 +75,19 @@ class _PtyLink:
 class FirmwareServer:
     """A running simulator server; use :func:`serve_firmware` rather than this class directly.
 
-    Attributes
+    Parameters
     ----------
     sim : FirmwareSim
         The simulator (its true state is there for tests to check).
+    host : str
+        Address served.
+    port : int
+        TCP port (0: any free one).
+    pty : bool
+        Serve on a pseudo-terminal instead of TCP.
+
+    Attributes
+    ----------
     url : str
         What to give ``serial.serial_for_url`` (or a driver's ``port``).
     connections : int

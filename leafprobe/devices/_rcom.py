@@ -7,10 +7,9 @@ from typing import Any, Iterator
 
 from leafprobe.devices._base import DeviceBase
 from leafprobe.errors import DeviceNotConnectedError
-from leafprobe.rcom._auth import client_token
-from leafprobe.rcom._client import RcomClient
-from leafprobe.rcom import _methods as M
-from leafprobe.rcom._errors import RcomAuthError, RcomConnectionError, RcomError, device_error_from
+from leafprobe.rcom import (RcomAuthError, RcomClient, RcomConnectionError, RcomError, client_token,
+                            device_error_from)
+from leafprobe.rcom import methods as M
 
 __all__ = ["RcomDevice", "translate_errors", "IDEMPOTENT_METHODS"]
 

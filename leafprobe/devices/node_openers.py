@@ -15,9 +15,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from leafprobe.config import Config, RigConfig, SerialBackend, SimBackend
+from leafprobe.clock import RealClock, SimClock
+from leafprobe.config import Config, Picamera2Backend, RigConfig, SerialBackend, SimBackend
+from leafprobe.devices import factory
+from leafprobe.devices.camera.picamera import import_picamera2
 from leafprobe.errors import ConfigError, DeviceError
-from leafprobe.rcom import _methods as M
+from leafprobe.rcom import RcomClient, RcomError
+from leafprobe.rcom import methods as M
 
 logger = logging.getLogger(__name__)
 
@@ -40,9 +44,18 @@ def cnc_opener(device: str, rig: RigConfig, *, baudrate: int = 115200,
     """Opener of the CNC node's device: the simulated CNC (``"sim"``) or grbl on a pyserial URL.
 
     ``sim_speedup`` sets how much faster than real time the simulated CNC moves (inf: instantly).
-    """
-    from leafprobe.devices import factory
 
+    Parameters
+    ----------
+    device : str
+        ``"sim"`` or the pyserial URL of the grbl board.
+    rig : RigConfig
+        Workspace, speed and limits of the CNC.
+    baudrate : int
+        Serial rate of the grbl board.
+    sim_speedup : float
+        How much faster than real time the simulated CNC runs (inf: no waits).
+    """
     rig = rig.model_copy(update={"cnc": _backend(device, baudrate=baudrate, what="CNC")})
     if device != "sim":
         return lambda: factory.open_cnc(rig)
@@ -57,8 +70,6 @@ def cnc_opener(device: str, rig: RigConfig, *, baudrate: int = 115200,
 
 
 def _sim_clock(speedup: float) -> Any:
-    from leafprobe.clock import RealClock, SimClock
-
     if speedup == 1.0:
         return RealClock()
     return SimClock(speedup=speedup)
@@ -81,8 +92,6 @@ class RcomPositionSource:
 
     def __init__(self, topic: str = "cnc", registry: str = "127.0.0.1:10101", timeout_s: float = 5.0,
                  token: str | None = None) -> None:
-        from leafprobe.rcom._client import RcomClient
-
         self._client = RcomClient(topic=topic, registry=registry, timeout_s=timeout_s, client_id="twin-position",
                                   token=token)
         self._lock = threading.Lock()
@@ -95,8 +104,6 @@ class RcomPositionSource:
         DeviceError
             The CNC node cannot be reached or does not know its position.
         """
-        from leafprobe.rcom._errors import RcomError
-
         try:
             with self._lock:
                 r = self._client.call(M.CNC_GET_POSITION)
@@ -114,7 +121,21 @@ class RcomPositionSource:
 @dataclass
 class NodeDevices:
     """What the gimbal node serves: one opener per device (None: not served), the backend of
-    each device (``"sim"``, ``"serial <port>"``, ``"picamera2"``, ``"none"``) and a cleanup."""
+    each device (``"sim"``, ``"serial <port>"``, ``"picamera2"``, ``"none"``) and a cleanup.
+
+    Parameters
+    ----------
+    gimbal : callable
+        Opener of the gimbal.
+    camera : callable, optional
+        Opener of the camera (None: not served).
+    fluorometer : callable, optional
+        Opener of the fluorescence sensor (None: not served).
+    closers : list of callable
+        Called when the node stops (e.g. the CNC position source's client).
+    backends : dict of str to str
+        Per device, the backend served (``"sim"``, ``"serial PORT"``, ``"none"``).
+    """
 
     gimbal: Callable[[], Any]
     camera: Callable[[], Any] | None = None
@@ -158,10 +179,14 @@ def gimbal_node_openers(config: Config, *, gimbal: str = "sim", camera: str = "s
         Where the simulated camera finds the CNC position (``cnc-get-position`` on that node).
     plant, plant_seed, leaves, image_scale
         The simulated plant and picture scale (see :meth:`DigitalTwin.from_config`).
-    baudrate, ambit_baudrate : int
-        Serial rates of the gimbal and of the Ambit.
+    baudrate : int
+        Serial rate of the gimbal.
+    sim_speedup : float
+        How much faster than real time the simulated devices run (inf: no waits).
     ambit_device : str, optional
         The Ambit's serial port (with ``fluorometer="serial"``).
+    ambit_baudrate : int
+        Serial rate of the Ambit.
     allow_sim : bool
         Serve simulated devices beside real ones. Without it a node with a real device and a
         simulated one is refused: it would serve rendered pictures of a virtual plant, or traces
@@ -175,8 +200,6 @@ def gimbal_node_openers(config: Config, *, gimbal: str = "sim", camera: str = "s
         An option value that is not allowed, or real and simulated devices mixed without
         ``allow_sim``.
     """
-    from leafprobe.devices import factory
-
     if camera not in ("sim", "picamera2", "none"):
         raise ConfigError(f"--camera must be 'sim', 'picamera2' or 'none', got {camera!r}")
     if fluorometer == "serial":
@@ -201,14 +224,10 @@ def gimbal_node_openers(config: Config, *, gimbal: str = "sim", camera: str = "s
     rig = config.rig
     updates: dict[str, Any] = {"gimbal": _backend(gimbal, baudrate=baudrate, what="gimbal")}
     if camera == "picamera2":
-        from leafprobe.devices.camera.picamera import import_picamera2
-
         import_picamera2()  # off a Pi: refuse now, a node that can never open its camera is no use
     if camera == "sim":
         updates["camera"] = SimBackend()
     elif camera == "picamera2":
-        from leafprobe.config import Picamera2Backend
-
         if not isinstance(rig.camera, Picamera2Backend):  # keep [rig.camera]'s picamera2 settings if given
             updates["camera"] = Picamera2Backend()
     if fluorometer != "none":
