@@ -4,7 +4,6 @@ resume skips what is done."""
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -14,37 +13,14 @@ from leafprobe.acquisition import location_offsets, probe, run_probe
 from leafprobe.acquisition._journal import Journal
 from leafprobe.cli import app
 from leafprobe.config import Config
-from leafprobe.devices.ambit.frontend import Fluorometer
-from leafprobe.devices.ambit.sim import SimFluorometer
-from leafprobe.devices.factory import open_rig
 from leafprobe.errors import DeviceError, FilesetMissingError
 from leafprobe.fluorescence import load_protocol
 from leafprobe.io import read_json
-from leafprobe.planning import plan
-from leafprobe.sim.twin import DigitalTwin
-from leafprobe.store import MEASUREMENTS, PLAN, open_scan
-from leafprobe.testing import make_test_scan
+from leafprobe.store import MEASUREMENTS, PLAN
 
 #: Quarter-resolution camera (410 x 308) so that the leaf photos render fast.
-CFG = Config.model_validate({
-    "probe": {"locations": 3, "settle_s": 0.1},
-    "rig": {"intrinsics": {"width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625, "cy": 153.625}},
-})
-
-
-@pytest.fixture(scope="module")
-def planned_scan(tmp_path_factory):
-    """A small simulated scan (8 views at quarter resolution) planned from its ground truth."""
-    path = make_test_scan(tmp_path_factory.mktemp("probe"), "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), CFG.plan, CFG.rig, leaves_from="ground_truth")
-    return path
-
-
-@pytest.fixture
-def scan(planned_scan, tmp_path):
-    db = tmp_path / "db"
-    shutil.copytree(planned_scan.parent, db)
-    return open_scan(db / planned_scan.name)
+CFG = Config.model_validate({"probe": {"locations": 3, "settle_s": 0.1}, "rig": {"intrinsics": {
+    "width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625, "cy": 153.625}}})
 
 
 def _planned(scan):
@@ -83,27 +59,10 @@ def test_probe_measures_every_planned_leaf(scan):
     assert steps.count("done") == len(planned) and steps.count("trace") == 3 * len(planned)
 
 
-class _FailingSensor(SimFluorometer):
-    """The simulated sensor, losing its connection at its ``fail_at``-th run."""
-
-    def __init__(self, twin, fail_at):
-        super().__init__(twin)
-        self.fail_at, self.runs = fail_at, 0
-
-    def run(self, protocol):
-        self.runs += 1
-        if self.runs == self.fail_at:
-            raise DeviceError("sensor disconnected")
-        return super().run(protocol)
-
-
-def test_interrupted_probe_keeps_measurements_and_resumes(scan):
-    plant = scan.get_metadata("leafprobe")["plant"]
-    twin = DigitalTwin.from_config(CFG, plant=plant["kind"], seed=plant["seed"], leaves=plant["leaves"])
+def test_interrupted_probe_keeps_measurements_and_resumes(scan, twin_rig):
     protocol = load_protocol("stress")
     kin = CFG.rig.kinematics.to_kinematics()
-    rig = open_rig(CFG.rig, twin=twin)
-    rig.ambit = Fluorometer(_FailingSensor(twin, fail_at=5))  # fails on the 2nd location of the 2nd leaf
+    rig = twin_rig(scan, CFG, fail_at=5)  # fails on the 2nd location of the 2nd leaf
     with rig:
         with pytest.raises(DeviceError, match="sensor disconnected"):
             probe(scan, rig, kinematics=kin, protocol=protocol, locations=3, clock=rig.clock)

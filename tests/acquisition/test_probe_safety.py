@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 
 import numpy as np
 import pytest
@@ -16,41 +15,15 @@ from leafprobe.acquisition import probe
 from leafprobe.acquisition._journal import JOURNAL_FILE_ID, Journal, read_events, unfinished_leaves
 from leafprobe.cli import app
 from leafprobe.config import Config
-from leafprobe.devices.ambit.sim import SimFluorometer
-from leafprobe.devices.factory import open_rig
 from leafprobe.errors import DeviceError, InputDataError
 from leafprobe.fluorescence import analyze, load_protocol
 from leafprobe.io import read_json
-from leafprobe.planning import plan
-from leafprobe.sim.twin import DigitalTwin
 from leafprobe.store import GROUND_TRUTH, MEASUREMENTS, PLAN, open_scan
-from leafprobe.testing import make_test_scan
 
-CFG = Config.model_validate({
-    "probe": {"locations": 2, "settle_s": 0.0},
-    "rig": {"intrinsics": {"width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625, "cy": 153.625}},
-})
+CFG = Config.model_validate({"probe": {"locations": 2, "settle_s": 0.0}, "rig": {"intrinsics": {
+    "width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625, "cy": 153.625}}})
 TOML = ("[probe]\nlocations = 2\nsettle_s = 0\n[rig.intrinsics]\nwidth = 410\nheight = 308\n"
         "fx = 325.0\nfy = 325.0\ncx = 204.625\ncy = 153.625\n")
-
-
-@pytest.fixture(scope="module")
-def planned_scan(tmp_path_factory):
-    path = make_test_scan(tmp_path_factory.mktemp("safety"), "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), CFG.plan, CFG.rig, leaves_from="ground_truth")
-    return path
-
-
-@pytest.fixture
-def scan(planned_scan, tmp_path):
-    shutil.copytree(planned_scan.parent, tmp_path / "db")
-    return open_scan(tmp_path / "db" / planned_scan.name)
-
-
-def _rig(scan):
-    p = scan.get_metadata("leafprobe")["plant"]
-    twin = DigitalTwin.from_config(CFG, plant=p["kind"], seed=p["seed"], leaves=p["leaves"])
-    return open_rig(CFG.rig, twin=twin), twin
 
 
 def _rewrite_plan(scan, change) -> None:
@@ -83,7 +56,7 @@ def _into_the_plant(doc):
     ("plant", r"segment \d+ \(global to entry\) of leaf \d+ (passes \d+ mm from the plant|crosses the plant's keep-out)"),
     ("approach", r"segment \d+ \(approach to photo\) of leaf \d+ passes \d+ mm from the plant"),
 ])
-def test_a_bad_plan_is_refused_before_anything_moves(scan, fault, message):
+def test_a_bad_plan_is_refused_before_anything_moves(scan, twin_rig, fault, message):
     truth = read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))
     _TRUTH.update({int(leaf["id"]): leaf["centroid_m"] for leaf in truth})
 
@@ -103,7 +76,7 @@ def test_a_bad_plan_is_refused_before_anything_moves(scan, fault, message):
             seg["waypoints"][-1] = far
 
     _rewrite_plan(scan, change)
-    rig, twin = _rig(scan)
+    rig = twin_rig(scan, CFG)
     with rig:
         t0 = rig.clock.time()
         with pytest.raises(InputDataError, match=message):
@@ -134,21 +107,8 @@ def test_a_crafted_index_cannot_make_probe_delete_outside_the_scan(scan, tmp_pat
     assert victim.read_text() == "precious"
 
 
-class _FailingSensor(SimFluorometer):
-    def __init__(self, twin, fail_at):
-        super().__init__(twin)
-        self.fail_at, self.runs = fail_at, 0
-
-    def run(self, protocol):
-        self.runs += 1
-        if self.runs == self.fail_at:
-            raise DeviceError("sensor disconnected")
-        return super().run(protocol)
-
-
-def test_journal_is_append_only_and_analyze_flags_unfinished_leaves(scan):
-    rig, twin = _rig(scan)
-    rig.ambit = _FailingSensor(twin, fail_at=4)  # the 2nd location of the 2nd leaf
+def test_journal_is_append_only_and_analyze_flags_unfinished_leaves(scan, twin_rig):
+    rig = twin_rig(scan, CFG, fail_at=4)  # the 2nd location of the 2nd leaf
     with rig:
         with pytest.raises(DeviceError):
             probe(scan, rig, kinematics=CFG.rig.kinematics.to_kinematics(), protocol=load_protocol("stress"),

@@ -67,10 +67,24 @@ def registry():
         yield reg.address
 
 
-@contextlib.contextmanager
-def _node(methods, topic: str, registry: str):
-    with local_node(methods, topic=topic, registry=registry):
-        yield
+def _closed_at_exit(stack: contextlib.ExitStack, new: Callable[[], Any]) -> Callable[[], Any]:
+    """``make()`` -> ``new()``; every device made is closed when ``stack`` unwinds."""
+    made: list[Any] = []
+
+    def make() -> Any:
+        made.append(new())
+        return made[-1]
+
+    stack.callback(lambda: [d.close() for d in made])
+    return make
+
+
+def _serve(stack: contextlib.ExitStack, registry: str, topic: str, methods, *guards: DeviceGuard) -> None:
+    """Open ``guards`` (the node's devices) and serve ``methods`` under ``topic`` until ``stack`` unwinds."""
+    for guard in guards:
+        guard.open()
+        stack.callback(guard.close)
+    stack.enter_context(local_node(methods, topic=topic, registry=registry))
 
 
 # ------------------------------------------------------------------------------------- CNC
@@ -94,16 +108,10 @@ def cnc_bench(request, registry):
             clock = SimClock()
             fake = FakeGrbl(clock=clock)
             server = stack.enter_context(serve_firmware(fake))
-            made: list[CNC] = []
-
-            def make() -> CNC:
-                made.append(CNC(GrblCNC(server.url, workspace=WORKSPACE, clock=clock, timeout_s=0.05,
-                                        read_timeout_s=0.005), workspace=WORKSPACE))
-                return made[-1]
-
+            make = _closed_at_exit(stack, lambda: CNC(GrblCNC(server.url, workspace=WORKSPACE, clock=clock,
+                                                              timeout_s=0.05, read_timeout_s=0.005),
+                                                      workspace=WORKSPACE))
             yield Bench(kind, make, lambda: GRBL_ORIGIN + fake.true_position_mm / 1000.0)
-            for cnc in made:
-                cnc.close()
         else:  # the node serves the simulated CNC, or grbl against its firmware simulator
             node_cnc: list[CNC] = []
             if kind == "rcom":
@@ -132,18 +140,9 @@ def cnc_bench(request, registry):
                 return node_cnc[-1]
 
             guard = DeviceGuard("cnc", opener)
-            guard.open()
-            stack.callback(guard.close)
-            stack.enter_context(_node(cnc_methods(guard, workspace=WORKSPACE, max_speed_m_s=max_speed), "cnc", registry))
-            made = []
-
-            def make() -> CNC:
-                made.append(CNC(RcomCNC(topic="cnc", registry=registry, timeout_s=5.0), workspace=WORKSPACE))
-                return made[-1]
-
-            yield Bench(kind, make, truth)
-            for cnc in made:
-                cnc.close()
+            _serve(stack, registry, "cnc", cnc_methods(guard, workspace=WORKSPACE, max_speed_m_s=max_speed), guard)
+            yield Bench(kind, _closed_at_exit(stack, lambda: CNC(RcomCNC(topic="cnc", registry=registry, timeout_s=5.0),
+                                                                 workspace=WORKSPACE)), truth)
 
 
 # ---------------------------------------------------------------------------------- gimbal
@@ -166,31 +165,15 @@ def gimbal_bench(request, registry):
             clock = SimClock()
             fake = FakeGimbal(clock=clock)
             server = stack.enter_context(serve_firmware(fake))
-            made: list[Gimbal] = []
-
-            def make() -> Gimbal:
-                made.append(Gimbal(FeatherGimbal(server.url, clock=clock, timeout_s=0.05, read_timeout_s=0.005,
-                                                 pan_homing=True)))
-                return made[-1]
-
+            make = _closed_at_exit(stack, lambda: Gimbal(FeatherGimbal(server.url, clock=clock, timeout_s=0.05,
+                                                                       read_timeout_s=0.005, pan_homing=True)))
             yield Bench(kind, make, lambda: tuple(math.radians(a) for a in fake.true_angles_deg))
-            for g in made:
-                g.close()
         else:
             twin = _twin()
             guard = DeviceGuard("gimbal", lambda: Gimbal(SimGimbal(twin)))
-            guard.open()
-            stack.callback(guard.close)
-            stack.enter_context(_node(gimbal_methods(guard), "gimbal", registry))
-            made = []
-
-            def make() -> Gimbal:
-                made.append(Gimbal(RcomGimbal(topic="gimbal", registry=registry, timeout_s=5.0)))
-                return made[-1]
-
+            _serve(stack, registry, "gimbal", gimbal_methods(guard), guard)
+            make = _closed_at_exit(stack, lambda: Gimbal(RcomGimbal(topic="gimbal", registry=registry, timeout_s=5.0)))
             yield Bench(kind, make, twin.current_angles)
-            for g in made:
-                g.close()
 
 
 # ---------------------------------------------------------------------------------- camera
@@ -210,19 +193,9 @@ def camera_bench(request, registry):
         else:
             gimbal = DeviceGuard("gimbal", lambda: Gimbal(SimGimbal(twin)))
             camera = DeviceGuard("camera", lambda: Camera(SimCamera(twin)))
-            gimbal.open(), camera.open()
-            stack.callback(gimbal.close)
-            stack.callback(camera.close)
-            stack.enter_context(_node(gimbal_methods(gimbal, camera), "gimbal", registry))
-            made: list[Camera] = []
-
-            def make() -> Camera:
-                made.append(Camera(RcomCamera(topic="gimbal", registry=registry, timeout_s=10.0)))
-                return made[-1]
-
+            _serve(stack, registry, "gimbal", gimbal_methods(gimbal, camera), gimbal, camera)
+            make = _closed_at_exit(stack, lambda: Camera(RcomCamera(topic="gimbal", registry=registry, timeout_s=10.0)))
             yield Bench(kind, make, lambda: twin)
-            for c in made:
-                c.close()
 
 
 # ----------------------------------------------------------------------------- fluorometer
@@ -241,32 +214,16 @@ def fluorometer_bench(request, registry):
         elif kind == "serial":
             clock = SimClock()
             server = stack.enter_context(serve_firmware(FakeAmbit(clock=clock)))
-            made: list[Fluorometer] = []
-
-            def make() -> Fluorometer:
-                made.append(Fluorometer(AmbitSensor(server.url, clock=clock, timeout_s=0.2, settle_s=0.0,
-                                                    read_timeout_s=0.005)))
-                return made[-1]
-
+            make = _closed_at_exit(stack, lambda: Fluorometer(AmbitSensor(server.url, clock=clock, timeout_s=0.2,
+                                                                          settle_s=0.0, read_timeout_s=0.005)))
             yield Bench(kind, make, lambda: None)
-            for f in made:
-                f.close()
         else:
             gimbal = DeviceGuard("gimbal", lambda: Gimbal(SimGimbal(twin)))
             fluo = DeviceGuard("fluorometer", lambda: Fluorometer(SimFluorometer(twin)))
-            gimbal.open(), fluo.open()
-            stack.callback(gimbal.close)
-            stack.callback(fluo.close)
-            stack.enter_context(_node(gimbal_methods(gimbal, None, fluo), "gimbal", registry))
-            made = []
-
-            def make() -> Fluorometer:
-                made.append(Fluorometer(RcomFluorometer(topic="gimbal", registry=registry, timeout_s=10.0)))
-                return made[-1]
-
+            _serve(stack, registry, "gimbal", gimbal_methods(gimbal, None, fluo), gimbal, fluo)
+            make = _closed_at_exit(stack, lambda: Fluorometer(RcomFluorometer(topic="gimbal", registry=registry,
+                                                                              timeout_s=10.0)))
             yield Bench(kind, make, lambda: twin)
-            for f in made:
-                f.close()
 
 
 def assert_unmoved(before, after) -> None:
