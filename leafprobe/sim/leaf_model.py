@@ -141,14 +141,8 @@ def true_parameters(physiology: dict, protocol: FluorescenceProtocol, *,
 
     Parameters
     ----------
-    physiology : dict
-        From :func:`leafprobe.sim.physiology.sample_leaf_physiology`.
-    protocol : FluorescenceProtocol
-        The light protocol.
-    location : (float, float), optional
-        Leaf-local (u, v) ∈ [-1, 1]² of the measurement point; None = leaf centre.
-    tick_factor : float
-        Device sample-period factor (period = tick_factor / rate_hz).
+    physiology, protocol, location, tick_factor
+        As :func:`simulate_states`.
 
     Returns
     -------

@@ -77,21 +77,12 @@ def serve_fake_gimbal(
 ) -> contextlib.AbstractContextManager[str]:
     """Serve a :class:`FakeGimbal` for a ``with`` block; yields its pyserial URL.
 
-    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeGimbal`
-    (``pan_switch``, ``start_steps``, stepper geometry).
-
     Parameters
     ----------
-    faults : FaultConfig, optional
-        Faults to inject (default: none).
-    speedup : float
-        How much faster than real time the firmware's clock runs.
-    pty : bool
-        Serve on a pseudo-terminal (a ``/dev/pts/N`` path) instead of a TCP socket.
-    port : int
-        TCP port (0: any free one).
+    faults, speedup, pty, port
+        As :func:`serve_fake_grbl`.
     **kwargs
-        Passed to :class:`FakeGimbal`.
+        Passed to :class:`FakeGimbal` (``pan_switch``, ``start_steps``, stepper geometry).
     """
     return _serve(FakeGimbal(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
 
@@ -101,20 +92,11 @@ def serve_fake_ambit(
 ) -> contextlib.AbstractContextManager[str]:
     """Serve a :class:`FakeAmbit` for a ``with`` block; yields its pyserial URL.
 
-    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeAmbit`
-    (``physiology``, ``seed``, ``calibration``, ``model``).
-
     Parameters
     ----------
-    faults : FaultConfig, optional
-        Faults to inject (default: none).
-    speedup : float
-        How much faster than real time the firmware's clock runs.
-    pty : bool
-        Serve on a pseudo-terminal (a ``/dev/pts/N`` path) instead of a TCP socket.
-    port : int
-        TCP port (0: any free one).
+    faults, speedup, pty, port
+        As :func:`serve_fake_grbl`.
     **kwargs
-        Passed to :class:`FakeAmbit`.
+        Passed to :class:`FakeAmbit` (``physiology``, ``seed``, ``calibration``, ``model``).
     """
     return _serve(FakeAmbit(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
