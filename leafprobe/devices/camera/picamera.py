@@ -70,14 +70,8 @@ class LockedSettings:
 
     Parameters
     ----------
-    exposure_s : float
-        Exposure time, seconds.
-    analogue_gain : float
-        Sensor analogue gain.
-    colour_gains : (float, float)
-        Red and blue white-balance gains.
-    lens_position_dpt : float or None
-        Focus, dioptres (None: fixed-focus lens).
+    exposure_s, analogue_gain, colour_gains, lens_position_dpt : float, float, (float, float), float or None
+        The locked values, as in :class:`FrameMetadata` (no focus: a fixed-focus lens).
     source : dict of str to str
         Per setting, where it came from (``"config"`` or ``"auto"``).
     """
