@@ -15,7 +15,7 @@ plane of half the leaf's radius (√(area/π)), in the leaf model's normalised c
 adaptive probe) also the 4 diagonals of that circle. The fixed policies measure the first 5.
 
 Measured values: **the real model and analysis**, no noise model: every (leaf, location,
-replicate) is a trace from :func:`leafprobe.fluorescence.simulate_trace` (protocol ``stress``,
+replicate) is a trace from :func:`leafprobe.sim.leaf_model.simulate_trace` (protocol ``stress``,
 nominal sensor noise, gap drawn in 1-4 mm and angle in 0-0.3 rad like the probe's pose errors)
 analysed by :func:`leafprobe.fluorescence.analyze_trace`; the indicator is the stress ratio.
 All policies of one replicate draw the same traces. Truth: each leaf's noise-free stress ratio
@@ -84,7 +84,8 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: 
     """A twin plant: candidate positions (L, K, 3) m, truth (L,), values (R, L, K), the noise-free
     within-leaf sd over the truth grid (L,), covariates (L, 2): height (m) and the normal's z."""
     from leafprobe.acquisition._probe import location_offsets
-    from leafprobe.fluorescence import analyze_trace, simulate_trace
+    from leafprobe.fluorescence import analyze_trace
+    from leafprobe.sim.leaf_model import simulate_trace
     from leafprobe.sim.plants import PLANT_KINDS, generate_plant
 
     kind = PLANT_KINDS[seed % len(PLANT_KINDS)]

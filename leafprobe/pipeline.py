@@ -45,7 +45,7 @@ PROVENANCE_KEY = "leafprobe_stages"
 class Stage:
     """One stage of the pipeline.
 
-    Attributes
+    Parameters
     ----------
     name : str
         The stage (and its sub-command).
@@ -116,7 +116,16 @@ def stage_status(scan: Any, stage: str, config: Config,
     """Whether ``stage`` of ``scan`` is ``"up to date"``, ``"stale"`` (outputs made from other
     parameters or inputs, or rewritten since) or ``"missing"`` (no output).
 
-    ``inputs``: the digests of the stage's input filesets when the caller has them already.
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    stage : str
+        A stage name of :data:`STAGES`.
+    config : Config
+        The configuration the stage would run with.
+    inputs : dict, optional
+        The digests of the stage's input filesets when the caller has them already.
     """
     st = _BY_NAME[stage]
     if not all(scan.has_fileset(fs) for fs in st.outputs):

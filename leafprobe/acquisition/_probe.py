@@ -88,7 +88,27 @@ Route = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ProbeResult:
-    """What one probe run did."""
+    """What one probe run did.
+
+    Parameters
+    ----------
+    session : str
+        The journal session of this run.
+    measured : list of int
+        Leaves measured in this run.
+    skipped_done : list of int
+        Leaves skipped because an earlier run measured them.
+    unreachable : list of int
+        Leaves the plan marks unreachable.
+    flagged : dict of int to str
+        Leaves left out on the way, with the reason.
+    traces : int
+        Traces recorded.
+    photos : int
+        Leaf photos taken.
+    seconds : float
+        Duration of the run, seconds of the rig's clock.
+    """
 
     session: str
     measured: list[int]
@@ -250,6 +270,8 @@ def probe(
         Radius of the circle of locations, metres.
     settle_s : float
         Pause before the photo and before each trace, seconds.
+    speed_m_s : float, optional
+        CNC speed for the moves, m/s (default: the CNC's configured speed).
     route : callable, optional
         ``route(start_m, goal_m) -> (N, 3)`` waypoints of gimbal-centre positions, used when the
         robot is not at the start of a planned ``global`` leg (after a resume or a skipped leaf).
@@ -878,7 +900,7 @@ def run_probe(scan_path: Any, config: Any, *, leaves: Sequence[int] | None = Non
 
 def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, fresh: bool,
                       progress: Callable[[int, int], None] | None) -> dict[str, Any]:
-    from leafprobe.devices.factory import open_rig
+    from leafprobe.devices.factory import SimPlant, open_rig
     from leafprobe.fluorescence import load_protocol
     from leafprobe.planning import scan_router
 
@@ -886,24 +908,21 @@ def _run_probe_locked(scan: Scan, config: Any, *, leaves: Sequence[int] | None, 
     protocol = load_protocol(config.probe.protocol)
     if fresh and scan.has_fileset(MEASUREMENTS):
         scan.delete_fileset(MEASUREMENTS)
-    twin = None
+    sim_plant = None
     rig_cfg = config.rig
     if any(getattr(rig_cfg, d).backend == "sim" for d in ("camera", "ambit")):
-        from leafprobe.sim.twin import DigitalTwin
-
         plant = read_scan_record(scan).plant
         if plant is None:
             raise InputDataError(
                 f"scan '{scan.id}' was not taken on the simulated rig (no plant in its metadata); "
                 "configure a real rig (--config) to probe it"
             )
-        twin = DigitalTwin.from_config(config, plant=plant.kind, seed=plant.seed, leaves=plant.leaves)
         pp = config.probe
-        if pp.sim_leaf_shift_m > 0 or pp.sim_leaf_angle_deg > 0:
-            twin.move_leaves(seed=pp.sim_movement_seed, max_shift_m=pp.sim_leaf_shift_m,
-                             max_angle_deg=pp.sim_leaf_angle_deg)
+        sim_plant = SimPlant(plant.kind, seed=int(plant.seed), leaves=plant.leaves,
+                             leaf_shift_m=pp.sim_leaf_shift_m, leaf_angle_deg=pp.sim_leaf_angle_deg,
+                             movement_seed=pp.sim_movement_seed)
     route = scan_router(scan, config.plan, rig_cfg)
-    with open_rig(rig_cfg, twin=twin) as rig:
+    with open_rig(config, plant=sim_plant) as rig:
         adaptive = config.probe.policy == "adaptive"
         result = probe(scan, rig, kinematics=rig_cfg.kinematics.to_kinematics(), protocol=protocol,
                        locations=config.probe.candidates if adaptive else config.probe.locations, location_radius_m=config.probe.location_radius_m,

@@ -33,9 +33,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.geometry import HeadKinematics, aim_angles, shortest_delta
 from leafprobe.artifacts import (ScanRecord, TrueCamerasFile, TrueLeavesFile, jsonable, scan_record_metadata,
-                                 write_scan_record,
-                                 write_true_cameras, write_true_leaves)
-from leafprobe.store import GROUND_TRUTH, IMAGES, Scan
+                                 write_scan_record, write_true_cameras, write_true_leaves)
+from leafprobe.config import KinematicsConfig
+from leafprobe.devices.factory import SimPlant, open_rig
+from leafprobe.errors import ConfigError, InputDataError, ScanExistsError, WorkspaceLimitError
+from leafprobe.store import Database, GROUND_TRUTH, IMAGES, MARKER_FILE_NAME, Scan, db_temp_name
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -62,7 +64,7 @@ class ScanView:
 class ScanResult:
     """What :func:`run_scan` did.
 
-    Attributes
+    Parameters
     ----------
     views : int
         Pictures taken.
@@ -126,6 +128,11 @@ def carving_workspace(path: "ScanPathConfig") -> dict[str, list[float]]:
 
     Derived from the configuration only (never from ground truth): ``center_m`` +- ``carve_radius_m``
     in x and y; z from ``plant_base_z_m`` to ``aim_m`` z + ``carve_top_m``.
+
+    Parameters
+    ----------
+    path : ScanPathConfig
+        The scan path (centre, carve radius, heights), metres.
     """
     cx, cy = path.center_m
     r = path.carve_radius_m
@@ -249,8 +256,6 @@ def run_scan(
     ws = rig.cnc.workspace
     outside = ~ws.contains(cnc_targets)
     if np.any(outside):
-        from leafprobe.errors import WorkspaceLimitError
-
         bad = cnc_targets[outside][0]
         raise WorkspaceLimitError(
             f"scan view at {np.round(bad, 4).tolist()} m lies outside the CNC workspace "
@@ -337,7 +342,6 @@ def run_scan(
             gt_w.set_metadata({"plant": plant_info or {"kind": plant.kind, "seed": plant.seed,
                                                        "leaves": len(plant.leaves)}})
     rig_cfg = rig.config.model_dump(mode="json") if rig.config is not None else None
-    from leafprobe.config import KinematicsConfig
 
     kin_md = {
         "mount_offset_m": list(kin.mount_offset_m), "optic_offset_m": kin.optic_offset_m,
@@ -422,10 +426,7 @@ def acquire_scan(
     import shutil
     from pathlib import Path
 
-    from leafprobe.devices.factory import open_rig
-    from leafprobe.errors import ConfigError, InputDataError, ScanExistsError
     from leafprobe.sim.plants import PLANT_KINDS
-    from leafprobe.store import MARKER_FILE_NAME, Database, _db_temp_name
 
     scan_path = Path(scan_path)
     if not scan_path.name:
@@ -446,14 +447,10 @@ def acquire_scan(
             f"scan '{scan_path.name}' already exists in database '{scan_path.parent}'; choose another id "
             f"or delete '{scan_path}'"
         )
-    twin = None
     kind = plant or "pilea"
-    if simulated_camera:
-        from leafprobe.sim.twin import DigitalTwin
-
-        twin = DigitalTwin.from_config(config.model_copy(update={"scan": path}), plant=kind, seed=seed,
-                                       leaves=leaves, scale=scale, variation=variation)
-    rig = open_rig(config.rig, twin=twin, fluorometer=False)
+    rig = open_rig(config.model_copy(update={"scan": path}), fluorometer=False,
+                   plant=SimPlant(kind, seed=seed, leaves=leaves, scale=scale, variation=variation))
+    twin = rig.twin if simulated_camera else None
     db_dir = scan_path.parent
     new_dir = not db_dir.exists()
     new_db = not (db_dir / MARKER_FILE_NAME).is_file()
@@ -467,7 +464,7 @@ def acquire_scan(
                                           f"choose another id or delete '{scan_path}'")
                 logger.warning("scan '%s' was left unfinished by an interrupted `leafprobe scan`: replacing it",
                                scan_path.name)
-                trash = db_dir / _db_temp_name("trash", scan_path.name)
+                trash = db_dir / db_temp_name("trash", scan_path.name)
                 os.rename(scan_path, trash)
                 shutil.rmtree(trash, ignore_errors=True)
                 replaced = True

@@ -8,14 +8,14 @@ from typing import Annotated, Any
 import typer
 
 from leafprobe.cli._app import JsonOption, app, emit_json
+from leafprobe.fluorescence import export_rows
+from leafprobe.sampling import placement_advice
+from leafprobe.store import open_scan
 
 
 def advice(scan: Any, n_devices: int, indicator: str = "stress_ratio") -> dict:
     """The placement advice for a scan as a JSON-ready dict (:func:`leafprobe.sampling.placement_advice`
     of its analysed measurements)."""
-    from leafprobe.fluorescence._export import export_rows
-    from leafprobe.sampling import placement_advice
-
     return placement_advice(export_rows(scan), n_devices, indicator, scan.id)
 
 
@@ -27,8 +27,6 @@ def advise_cmd(  # numpydoc ignore=PR01
 ) -> None:
     """Name the leaves (and the point on each) where N leaf-mounted sensors would best represent the
     plant's stress map (its mean and between-leaf spread), with the reason, from analysis.json."""
-    from leafprobe.store import open_scan
-
     doc = advice(open_scan(path), devices)
     if json_:
         emit_json(doc)

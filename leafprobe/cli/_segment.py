@@ -13,7 +13,7 @@ from leafprobe.store import open_scan
 @app.command("segment")
 def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = False) -> None:  # numpydoc ignore=PR01
     """Find the leaves in a reconstructed scan: writes fileset 'leaves' (leaves.json, segmented.ply)."""
-    from leafprobe.perception._segment import segment
+    from leafprobe.perception import segment
 
     cfg = get_config(config)
     s = open_scan(scan)
@@ -42,7 +42,7 @@ def evaluate_cmd(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Score a segmented simulated scan against its ground truth (Hungarian match within 15 mm)."""
-    from leafprobe.perception._evaluate import EVALUATION_KEYS, evaluate
+    from leafprobe.perception import EVALUATION_KEYS, evaluate
 
     result = evaluate(open_scan(scan), min_area_cm2=min_area_cm2)
     out = {k: result[k] for k in EVALUATION_KEYS}

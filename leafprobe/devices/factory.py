@@ -26,8 +26,9 @@ ambit          ``rcom``                  ``leafprobe.devices.ambit.rcom.RcomFluo
 
 Real backends are imported lazily and built with ``Cls.from_config(backend_config, rig_config)``;
 simulated ones get the shared :class:`~leafprobe.sim.twin.DigitalTwin` as well. The frontend is
-built with ``Frontend.from_config(backend, rig_config)``. When a simulated
-device needs a twin and none is given, a default one is made (``pilea``, seed 0).
+built with ``Frontend.from_config(backend, rig_config)``. :func:`open_twin` is the one place a
+twin is assembled (the plant of a :class:`SimPlant`, placed by the scan path); :func:`open_rig`
+calls it when a device is simulated and no twin is given (default plant: ``pilea``, seed 0).
 """
 
 from __future__ import annotations
@@ -35,11 +36,12 @@ from __future__ import annotations
 import importlib
 import logging
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 from leafprobe.clock import Clock, RealClock
 from leafprobe.errors import ConfigError
 from leafprobe.geometry import CameraIntrinsics, HeadKinematics
+from leafprobe.config import Config
 
 if TYPE_CHECKING:
     from leafprobe.config import RigConfig
@@ -51,8 +53,8 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Rig", "open_rig", "open_cnc", "open_gimbal", "open_camera", "open_fluorometer", "open_backend",
-           "frontend", "default_twin"]
+__all__ = ["Rig", "SimPlant", "open_rig", "open_twin", "open_cnc", "open_gimbal", "open_camera",
+           "open_fluorometer", "open_backend", "frontend"]
 
 _BACKENDS: dict[str, dict[str, tuple[str, str]]] = {
     "cnc": {
@@ -110,17 +112,94 @@ def _load(device: str, backend: str) -> type:
         raise ConfigError(f"{module_name} has no {cls_name}; rig.{device}.backend {backend!r} is unavailable") from None
 
 
-def default_twin(rig_config: "RigConfig", *, clock: Clock | None = None) -> "DigitalTwin":
-    """The twin simulated devices use when none is given: pilea, seed 0, default scan path."""
-    from leafprobe.config import Config
+@dataclass(frozen=True)
+class SimPlant:
+    """The simulated plant a digital twin shows (see :meth:`~leafprobe.sim.twin.DigitalTwin.from_config`).
+
+    Parameters
+    ----------
+    kind : str
+        Plant kind, one of :data:`leafprobe.sim.plants.PLANT_KINDS`.
+    seed : int
+        Seed of the plant and of the sensor noise.
+    leaves : int, optional
+        Leaf count (default: the kind's).
+    scale : float
+        Image scale of the simulated camera (intrinsics scaled with it), e.g. 0.5 for tests.
+    variation : bool, optional
+        Randomised lighting, noise and camera-pose error (default: per plant kind).
+    leaf_shift_m : float
+        Largest rigid shift of a leaf between scan and probe, metres (0: the plant as scanned).
+    leaf_angle_deg : float
+        Largest rigid rotation of a leaf between scan and probe, degrees.
+    movement_seed : int
+        Seed of that movement.
+    """
+
+    kind: str = "pilea"
+    seed: int = 0
+    leaves: int | None = None
+    scale: float = 1.0
+    variation: bool | None = None
+    leaf_shift_m: float = 0.0
+    leaf_angle_deg: float = 0.0
+    movement_seed: int = 0
+
+
+def open_twin(config: "Config | RigConfig", plant: SimPlant | None = None, *, clock: Clock | None = None,
+              position_source: Callable[[], Any] | None = None,
+              angles_source: Callable[[], tuple[float, float]] | None = None) -> "DigitalTwin":
+    """The digital twin the simulated devices share: the one place a twin is assembled.
+
+    Parameters
+    ----------
+    config : Config or RigConfig
+        The rig (kinematics, intrinsics) and the scan path, whose centre and base height place the
+        plant; a bare ``RigConfig`` places it on the default scan path.
+    plant : SimPlant, optional
+        The simulated plant (default: pilea, seed 0, as scanned).
+    clock : Clock, optional
+        The twin's clock (default: a new simulated clock).
+    position_source : callable, optional
+        ``() -> (3,)`` metres: where the CNC is, when it is not simulated in this process.
+    angles_source : callable, optional
+        ``() -> (pan, tilt)`` radians: where a real gimbal points.
+
+    Returns
+    -------
+    DigitalTwin
+
+    Raises
+    ------
+    ConfigError
+        Unknown plant kind, leaf count out of range, or image scale out of (0, 4].
+    """
     from leafprobe.sim.twin import DigitalTwin
 
-    return DigitalTwin.from_config(Config(rig=rig_config), plant="pilea", seed=0, clock=clock)
+    if not isinstance(config, Config):
+        config = Config(rig=config)
+    plant = plant if plant is not None else SimPlant()
+    twin = DigitalTwin.from_config(config, plant=plant.kind, seed=plant.seed, leaves=plant.leaves, clock=clock,
+                                   scale=plant.scale, variation=plant.variation,
+                                   position_source=position_source, angles_source=angles_source)
+    if plant.leaf_shift_m > 0 or plant.leaf_angle_deg > 0:
+        twin.move_leaves(seed=plant.movement_seed, max_shift_m=plant.leaf_shift_m,
+                         max_angle_deg=plant.leaf_angle_deg)
+    return twin
 
 
 def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> Any:
     """The configured backend of ``device`` (``"cnc"``, ``"gimbal"``, ``"camera"``, ``"ambit"``),
     without its frontend and not connected.
+
+    Parameters
+    ----------
+    device : str
+        ``"cnc"``, ``"gimbal"``, ``"camera"`` or ``"ambit"``.
+    rig_config : RigConfig
+        The rig; ``rig_config.<device>.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Shared by simulated backends (default for a camera or sensor: :func:`open_twin`).
 
     Raises
     ------
@@ -131,13 +210,23 @@ def open_backend(device: str, rig_config: "RigConfig", *, twin: "DigitalTwin | N
     cls = _load(device, backend_config.backend)
     if backend_config.backend == "sim":
         if twin is None and device in ("camera", "ambit"):
-            twin = default_twin(rig_config)
+            twin = open_twin(rig_config)
         return cls.from_config(backend_config, rig_config, twin=twin)
     return cls.from_config(backend_config, rig_config)
 
 
 def frontend(device: str, backend: Any, rig_config: "RigConfig") -> Any:
-    """``backend`` behind the frontend of ``device``, configured from ``rig_config``."""
+    """``backend`` behind the frontend of ``device``, configured from ``rig_config``.
+
+    Parameters
+    ----------
+    device : str
+        ``"cnc"``, ``"gimbal"``, ``"camera"`` or ``"ambit"``.
+    backend : object
+        A backend of that device (not connected).
+    rig_config : RigConfig
+        Limits, speeds and kinematics the frontend enforces.
+    """
     module_name, cls_name = _FRONTENDS[device]
     return getattr(importlib.import_module(module_name), cls_name).from_config(backend, rig_config)
 
@@ -149,6 +238,13 @@ def _build(device: str, rig_config: "RigConfig", twin: "DigitalTwin | None") -> 
 def open_cnc(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "CNC":
     """The configured CNC (not yet connected).
 
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.cnc.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Told the position by a simulated CNC.
+
     Raises
     ------
     ConfigError
@@ -158,17 +254,41 @@ def open_cnc(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "
 
 
 def open_gimbal(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Gimbal":
-    """The configured gimbal (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured gimbal (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.gimbal.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Told the angles by a simulated gimbal.
+    """
     return _build("gimbal", rig_config, twin)
 
 
 def open_camera(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Camera":
-    """The configured camera (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured camera (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.camera.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Rendered by a simulated camera (default: :func:`open_twin`).
+    """
     return _build("camera", rig_config, twin)
 
 
 def open_fluorometer(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None) -> "Fluorometer":
-    """The configured fluorometer (not yet connected). Raises ConfigError as :func:`open_cnc`."""
+    """The configured fluorometer (not yet connected). Raises ConfigError as :func:`open_cnc`.
+
+    Parameters
+    ----------
+    rig_config : RigConfig
+        The rig; ``rig_config.ambit.backend`` chooses the backend.
+    twin : DigitalTwin, optional
+        Measured by a simulated sensor (default: :func:`open_twin`).
+    """
     return _build("ambit", rig_config, twin)
 
 
@@ -179,7 +299,7 @@ class Rig:
     ``with rig:`` connects every device (in the order cnc, gimbal, camera, ambit) and closes the
     connected ones on exit, even after an error.
 
-    Attributes
+    Parameters
     ----------
     cnc, gimbal, camera : CNC, Gimbal, Camera
     ambit : Fluorometer or None
@@ -192,6 +312,8 @@ class Rig:
     twin : DigitalTwin or None
         The digital twin shared by the simulated devices.
     config : RigConfig
+    _open : list
+        The devices :meth:`connect` opened (internal).
     """
 
     cnc: "CNC"
@@ -241,26 +363,37 @@ class Rig:
         self.close()
 
 
-def open_rig(rig_config: "RigConfig", *, twin: "DigitalTwin | None" = None, fluorometer: bool = True) -> Rig:
-    """Build every device of the rig (not yet connected; use ``with open_rig(...) as rig``).
+def open_rig(config: "Config | RigConfig", *, plant: SimPlant | None = None, twin: "DigitalTwin | None" = None,
+             fluorometer: bool = True) -> Rig:
+    """Build the rig and, when a device is simulated, its digital twin (not yet connected; use
+    ``with open_rig(...) as rig``). The one function that assembles a rig.
 
     Parameters
     ----------
-    rig_config : RigConfig
+    config : Config or RigConfig
+        The rig's devices; with a whole ``Config`` the twin's plant stands at the scan path's
+        centre.
+    plant : SimPlant, optional
+        The simulated plant of the twin (default: pilea, seed 0); see :func:`open_twin`.
     twin : DigitalTwin, optional
-        Shared by the simulated devices; default: :func:`default_twin` when any device is
-        simulated.
+        A twin already built, shared by the simulated devices instead of a new one.
     fluorometer : bool
         Also open the fluorescence sensor (``ambit``).
+
+    Returns
+    -------
+    Rig
+        ``rig.twin`` is the twin, ``None`` when no device is simulated.
 
     Raises
     ------
     ConfigError
-        A backend is unknown or its driver is not installed.
+        A backend is unknown or its driver is not installed; a bad plant (see :func:`open_twin`).
     """
+    rig_config = getattr(config, "rig", config)
     devices = ("cnc", "gimbal", "camera") + (("ambit",) if fluorometer else ())
     if twin is None and any(getattr(rig_config, d).backend == "sim" for d in devices):
-        twin = default_twin(rig_config)
+        twin = open_twin(config, plant)
     cnc = open_cnc(rig_config, twin=twin)
     gimbal = open_gimbal(rig_config, twin=twin)
     camera = open_camera(rig_config, twin=twin)

@@ -18,7 +18,9 @@ from scipy.optimize import linear_sum_assignment
 from leafprobe.errors import FilesetMissingError, InputDataError
 from leafprobe.artifacts import (CameraRecord, CamerasFile, read_cameras, read_leaves, read_true_cameras,
                                  read_true_leaves, write_cameras)
-from leafprobe.store import GROUND_TRUTH, Scan
+from leafprobe.geometry import CameraIntrinsics, CameraPose
+from leafprobe.io import read_mask
+from leafprobe.store import CAMERAS, GROUND_TRUTH, MASKS, Scan
 
 logger = logging.getLogger(__name__)
 
@@ -206,7 +208,6 @@ def write_true_cameras(scan: Scan) -> int:
     FilesetMissingError
         The scan has no ground truth (not a simulated scan).
     """
-    from leafprobe.store import CAMERAS
 
     if not scan.has_fileset(GROUND_TRUTH):
         raise FilesetMissingError(f"scan '{scan.id}' has no fileset '{GROUND_TRUTH}' (not a simulated scan)")
@@ -241,9 +242,6 @@ def target_mask_support(scan: Scan, leaves: list[dict]) -> list[dict]:
     FilesetMissingError
         The scan has no ``masks`` or ``cameras`` fileset (run ``leafprobe reconstruct``).
     """
-    from leafprobe.geometry import CameraIntrinsics, CameraPose
-    from leafprobe.io import read_mask
-    from leafprobe.store import MASKS
 
     cams = read_cameras(scan).images
     masks_fs = scan.get_fileset(MASKS)

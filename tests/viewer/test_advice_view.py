@@ -9,7 +9,8 @@ import threading
 import numpy as np
 
 from leafprobe.config import AnalyzeParams
-from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze, load_protocol
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sampling import placement_advice
 from leafprobe.sim.physiology import sample_leaf_physiology
 from leafprobe.store import LEAVES, MEASUREMENTS, Database, open_scan

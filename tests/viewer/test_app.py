@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
-from leafprobe.fluorescence import analyze, load_protocol, simulate_trace
+from leafprobe.fluorescence import analyze, load_protocol
 from leafprobe.io import encode_jpeg, encode_point_cloud
+from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
 from leafprobe.store import LEAVES, MEASUREMENTS, POINTCLOUD, Database, open_scan
 from leafprobe.viewer import create_app, load_scan_view
