@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 from leafprobe.config import Config
 from leafprobe.errors import InputDataError
-from leafprobe.artifacts import read_analysis, read_trace_metadata, read_true_leaves
+from leafprobe.artifacts import PlanSummary, read_analysis, read_plan, read_trace_metadata, read_true_leaves
 from leafprobe.store import (ANALYSIS, CAMERAS, GROUND_TRUTH, IMAGES, LEAVES, MASKS, MEASUREMENTS, PLAN,
                              POINTCLOUD, open_scan)
 
@@ -186,9 +186,8 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
         elif stage == "segment":
             summary = segment(scan, config.segment, progress=progress)
         elif stage == "plan":
-            doc = plan(scan, config.plan, config.rig, plot=True, progress=progress)
-            summary = {"targets": len(doc["targets"]), "unreachable": doc["unreachable"],
-                       "path_length_m": doc["path_length_m"], "estimated_seconds": doc["estimated_seconds"]}
+            plan(scan, config.plan, config.rig, plot=True, progress=progress)
+            summary = PlanSummary.of(read_plan(scan)).model_dump()
         elif stage == "probe":
             summary = run_probe(scan_path, config, fresh=force and status != "missing", progress=progress)
         else:

@@ -41,7 +41,7 @@ def test_demo_runs_every_stage_and_separates_stressed_leaves(tmp_path):
     assert len(rows) + len(out["plan"]["unreachable"]) + len(flagged) == out["evaluate"]["leaves_found"]
     assert all(u["reason"] for u in out["plan"]["unreachable"])
     assert set(flagged.values()) <= {"no_leaf_at_target", "leaf_moved"}
-    assert len(out["probe"]["measured"]) == out["plan"]["targets"] - len(flagged)
+    assert len(out["probe"]["measured"]) == len(out["plan"]["targets"]) - len(flagged)
     # none off the leaf: every trace faced one true leaf at a true gap of 1-6 mm
     scan_dir = tmp_path / "db" / "demo"
     by_leaf = {}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import zipfile
+import zlib
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
@@ -61,7 +62,7 @@ class Voxels(Artifact):
         try:
             with np.load(io.BytesIO(raw), allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as err:
             raise ArtifactError(f"{where} is not a readable .npz archive ({err}); {fix}") from None
         data: dict[str, Any] = {}
         if "schema" in arrays:

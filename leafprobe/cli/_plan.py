@@ -29,25 +29,18 @@ def plan_cmd(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Plan photo and sensor poses for every leaf and the collision-free moves between them."""
+    from leafprobe.artifacts import PlanSummary, read_plan
     from leafprobe.planning import plan
 
     cfg = get_config(config)
     s = open_scan(scan)
-    result = plan(s, cfg.plan, cfg.rig, order=order.value, plot=plot, leaves_from=leaves_from)
-    summary = {
-        "scan": str(s.path),
-        "targets": [t["leaf_id"] for t in result["targets"]],
-        "unreachable": [{"leaf_id": u["leaf_id"], "reason": u["reason"]} for u in result["unreachable"]],
-        "segments": len(result["segments"]),
-        "path_length_m": result["path_length_m"],
-        "estimated_seconds": result["estimated_seconds"],
-        "min_clearance_mm": result["min_clearance_mm"],
-    }
+    plan(s, cfg.plan, cfg.rig, order=order.value, plot=plot, leaves_from=leaves_from)
+    summary = PlanSummary.of(read_plan(s))
     if json_:
-        emit_json(summary)
+        emit_json({"scan": str(s.path), **summary.model_dump()})
         return
-    typer.echo(f"planned {len(result['targets'])} leaves ({len(result['segments'])} moves, "
-               f"{result['path_length_m']:.2f} m, about {result['estimated_seconds'] / 60:.1f} min) "
+    typer.echo(f"planned {len(summary.targets)} leaves ({summary.segments} moves, "
+               f"{summary.path_length_m:.2f} m, about {summary.estimated_seconds / 60:.1f} min) "
                f"into {s.path / 'plan' / 'plan.json'}")
-    for u in result["unreachable"]:
-        typer.echo(f"  unreachable: {u['message']}", err=True)
+    for u in summary.unreachable:
+        typer.echo(f"  unreachable: {u.message}", err=True)

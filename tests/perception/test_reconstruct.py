@@ -272,7 +272,7 @@ def test_cameras_json_missing_an_image_is_a_clear_error():
 
     pose = CameraPose.look_from([0.1, 0.2, 0.0], rotation_from_boresight(0.3, -0.4))
     intr = CameraIntrinsics(100, 80, 90.0, 90.0, 49.5, 39.5)
-    data = {"images": {"00000_rgb": {"camera_model": intr.to_colmap(), **pose.to_romi()}}}
+    data = {"source": "robot", "images": {"00000_rgb": {"camera_model": intr.to_colmap(), **pose.to_romi()}}}
     poses, got, excluded, res = cameras_from_json(data, ["00000_rgb"])
     np.testing.assert_allclose(poses[0].centre, [0.1, 0.2, 0.0], atol=1e-12)
     assert got == intr and not excluded[0] and np.isnan(res[0])
