@@ -45,7 +45,8 @@ class InputDataError(LeafprobeError, ValueError):
 
 class ArtifactError(InputDataError):
     """A pipeline file (``leaves.json``, ``plan.json``, ...) does not follow its schema, or carries a
-    schema version this leafprobe cannot read (``leafprobe.artifacts``)."""
+    schema version this leafprobe cannot read (``leafprobe.artifacts``).
+    """
 
 
 class StoreError(LeafprobeError):

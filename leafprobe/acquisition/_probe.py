@@ -108,6 +108,14 @@ class ProbeResult:
         Leaf photos taken.
     seconds : float
         Duration of the run, seconds of the rig's clock.
+    policy : {"fixed", "adaptive"}
+        The sampling policy of the run.
+    decisions : int
+        Decisions the adaptive policy took (0 under ``fixed``).
+    stop_reason : str
+        Why the adaptive policy stopped the plant ("" under ``fixed``).
+    overhead_s : tuple of float
+        Adaptive: per decision, the policy's wall time plus the routing of the legs it needed, seconds.
     """
 
     session: str
@@ -121,7 +129,6 @@ class ProbeResult:
     policy: str = "fixed"
     decisions: int = 0
     stop_reason: str = ""
-    #: Adaptive: per decision, the policy's wall time plus the routing of the legs it needed, seconds.
     overhead_s: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,7 +156,7 @@ class AdaptivePolicy:
     After each measurement :func:`leafprobe.sampling.decide` picks the next leaf and plan location
     (or stops) from every value measured so far, this run's and earlier runs'.
 
-    Attributes
+    Parameters
     ----------
     prior : leafprobe.sampling.Prior
         Prior of the hierarchical model, in units of the indicator.

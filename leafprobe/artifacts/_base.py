@@ -108,7 +108,13 @@ class Artifact(Record):
 
 
 def parse_schema(schema: str) -> tuple[str, int]:
-    """``"leafprobe.plan/1"`` -> ``("leafprobe.plan", 1)``; ValueError when malformed."""
+    """``"leafprobe.plan/1"`` -> ``("leafprobe.plan", 1)``; ValueError when malformed.
+
+    Parameters
+    ----------
+    schema : str
+        A file's ``schema`` value.
+    """
     family, sep, version = str(schema).rpartition("/")
     if not sep or not family.startswith("leafprobe.") or not version.isdigit():
         raise ValueError(f"malformed schema {schema!r}")
@@ -125,5 +131,11 @@ def first_error(err: ValidationError) -> str:
 
 
 def jsonable(data: Any) -> Any:
-    """``data`` as plain JSON values (numpy scalars and arrays to Python, paths to strings)."""
+    """``data`` as plain JSON values (numpy scalars and arrays to Python, paths to strings).
+
+    Parameters
+    ----------
+    data : object
+        Anything :func:`json.dumps` can write with leafprobe's defaults.
+    """
     return json.loads(json.dumps(data, default=json_default))

@@ -139,6 +139,11 @@ def format_tables() -> str:
 def replace_tables(text: str) -> str:
     """``text`` (``docs/architecture.md``) with the generated part replaced by :func:`format_tables`.
 
+    Parameters
+    ----------
+    text : str
+        The page's text, with its two markers.
+
     Raises
     ------
     ValueError

@@ -42,7 +42,15 @@ def _fix(cls: type[Artifact], scan: Scan) -> str:
 
 
 def has_artifact(scan: Scan, cls: type[Artifact]) -> bool:
-    """Whether ``scan`` holds the file of ``cls`` (e.g. ``has_artifact(scan, PlanFile)``)."""
+    """Whether ``scan`` holds the file of ``cls`` (e.g. ``has_artifact(scan, PlanFile)``).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    cls : type
+        The artifact model (its fileset and file id say where it lives).
+    """
     return scan.has_fileset(cls.FILESET) and scan.get_fileset(cls.FILESET).has_file(cls.FILE_ID)
 
 
@@ -71,27 +79,63 @@ def _write(writer: FilesetWriter, model: Artifact, ext: str = "json") -> None:
 
 # ------------------------------------------------------------------------------------ leaves
 def read_leaves(source: Scan | File) -> LeavesFile:
-    """``leaves/leaves.json`` (a bare list, version 0, is read too)."""
+    """``leaves/leaves.json`` (a bare list, version 0, is read too).
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(LeavesFile, source)
 
 
 def write_leaves(writer: FilesetWriter, leaves: LeavesFile) -> None:
-    """Write ``leaves.json`` into the ``leaves`` fileset being written."""
+    """Write ``leaves.json`` into the ``leaves`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    leaves : model
+        The leaves to write.
+    """
     _write(writer, leaves)
 
 
 def read_true_leaves(source: Scan | File) -> TrueLeavesFile:
-    """``ground_truth/leaves.json`` of a simulated scan."""
+    """``ground_truth/leaves.json`` of a simulated scan.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(TrueLeavesFile, source)
 
 
 def write_true_leaves(writer: FilesetWriter, leaves: TrueLeavesFile) -> None:
-    """Write ``leaves.json`` into the ``ground_truth`` fileset being written."""
+    """Write ``leaves.json`` into the ``ground_truth`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    leaves : model
+        The leaves to write.
+    """
     _write(writer, leaves)
 
 
 def read_leaf_records(scan: Scan, fileset_id: str) -> list[Leaf] | list[TrueLeaf]:
-    """The leaves of fileset ``leaves`` or ``ground_truth`` (the planner plans from either)."""
+    """The leaves of fileset ``leaves`` or ``ground_truth`` (the planner plans from either).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    fileset_id : str
+        ``"leaves"`` or ``"ground_truth"``.
+    """
     if fileset_id == GROUND_TRUTH:
         return read_true_leaves(scan).leaves
     if fileset_id != LeavesFile.FILESET:
@@ -101,73 +145,163 @@ def read_leaf_records(scan: Scan, fileset_id: str) -> list[Leaf] | list[TrueLeaf
 
 # -------------------------------------------------------------------------------------- plan
 def read_plan(source: Scan | File) -> PlanFile:
-    """``plan/plan.json``."""
+    """``plan/plan.json``.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(PlanFile, source)
 
 
 def write_plan(writer: FilesetWriter, plan: PlanFile) -> None:
-    """Write ``plan.json`` into the ``plan`` fileset being written."""
+    """Write ``plan.json`` into the ``plan`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    plan : PlanFile
+        The plan to write.
+    """
     _write(writer, plan)
 
 
 # ----------------------------------------------------------------------------------- cameras
 def read_cameras(source: Scan | File) -> CamerasFile:
-    """``cameras/cameras.json``."""
+    """``cameras/cameras.json``.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(CamerasFile, source)
 
 
 def write_cameras(writer: FilesetWriter, cameras: CamerasFile) -> None:
-    """Write ``cameras.json`` into the ``cameras`` fileset being written."""
+    """Write ``cameras.json`` into the ``cameras`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    cameras : model
+        The cameras to write.
+    """
     _write(writer, cameras)
 
 
 def read_true_cameras(source: Scan | File) -> TrueCamerasFile:
-    """``ground_truth/cameras.json`` of a simulated scan."""
+    """``ground_truth/cameras.json`` of a simulated scan.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(TrueCamerasFile, source)
 
 
 def write_true_cameras(writer: FilesetWriter, cameras: TrueCamerasFile) -> None:
-    """Write ``cameras.json`` into the ``ground_truth`` fileset being written."""
+    """Write ``cameras.json`` into the ``ground_truth`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    cameras : model
+        The cameras to write.
+    """
     _write(writer, cameras)
 
 
 # ---------------------------------------------------------------------------------- analysis
 def read_analysis(source: Scan | File) -> AnalysisFile:
-    """``analysis/analysis.json``."""
+    """``analysis/analysis.json``.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(AnalysisFile, source)
 
 
 def write_analysis(writer: FilesetWriter, analysis: AnalysisFile) -> None:
-    """Write ``analysis.json`` into the ``analysis`` fileset being written."""
+    """Write ``analysis.json`` into the ``analysis`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    analysis : AnalysisFile
+        The analysis to write.
+    """
     _write(writer, analysis)
 
 
 # ------------------------------------------------------------------------------------ voxels
 def read_voxels(source: Scan | File) -> Voxels:
-    """``pointcloud/voxels.npz``."""
+    """``pointcloud/voxels.npz``.
+
+    Parameters
+    ----------
+    source : Scan or File
+        The scan (its file is found in its fileset) or the file itself.
+    """
     return _read(Voxels, source)
 
 
 def write_voxels(writer: FilesetWriter, voxels: Voxels) -> None:
-    """Write ``voxels.npz`` into the ``pointcloud`` fileset being written."""
+    """Write ``voxels.npz`` into the ``pointcloud`` fileset being written.
+
+    Parameters
+    ----------
+    writer : FilesetWriter
+        The fileset being written (``scan.write_fileset(...)``).
+    voxels : Voxels
+        The occupancy grid to write.
+    """
     _write(writer, voxels, "npz")
 
 
 # ------------------------------------------------------------------------------- scan record
 def read_scan_record(scan: Scan) -> ScanRecord:
-    """The scan's ``leafprobe`` metadata (an empty record when the scan has none, e.g. imported)."""
+    """The scan's ``leafprobe`` metadata (an empty record when the scan has none, e.g. imported).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    """
     data = scan.get_metadata(SCAN_RECORD_KEY)
     return ScanRecord.validate_data(data if data is not None else {}, where=f"the metadata of scan '{scan.id}'",
                                     fix=f"restore {scan.path}/metadata/metadata.json or take the scan again")
 
 
 def scan_record_metadata(record: ScanRecord) -> dict[str, Any]:
-    """The scan metadata holding ``record`` (for ``Database.create_scan(..., metadata=)``)."""
+    """The scan metadata holding ``record`` (for ``Database.create_scan(..., metadata=)``).
+
+    Parameters
+    ----------
+    record : ScanRecord
+        The scan record.
+    """
     return {SCAN_RECORD_KEY: record.model_dump(mode="json", by_alias=True, exclude_none=True)}
 
 
 def write_scan_record(scan: Scan, record: ScanRecord) -> None:
-    """Replace the scan's ``leafprobe`` metadata by ``record``."""
+    """Replace the scan's ``leafprobe`` metadata by ``record``.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    record : ScanRecord
+        The scan record.
+    """
     scan.set_metadata(SCAN_RECORD_KEY, scan_record_metadata(record)[SCAN_RECORD_KEY])
 
 
@@ -178,22 +312,46 @@ def _metadata(cls: type[A], f: File) -> A:
 
 
 def read_trace_metadata(f: File) -> TraceMetadata:
-    """The metadata of a trace file ``measurements/leaf<ID>_loc<K>.json``."""
+    """The metadata of a trace file ``measurements/leaf<ID>_loc<K>.json``.
+
+    Parameters
+    ----------
+    f : File
+        The file of the ``measurements`` fileset.
+    """
     return _metadata(TraceMetadata, f)
 
 
 def trace_metadata(md: TraceMetadata) -> dict[str, Any]:
-    """The metadata dict to store with a trace file (``Scan.append_file``)."""
+    """The metadata dict to store with a trace file (``Scan.append_file``).
+
+    Parameters
+    ----------
+    md : model
+        The metadata to store with the file.
+    """
     return md.model_dump(mode="json", by_alias=True, exclude_none=True)
 
 
 def read_photo_metadata(f: File) -> PhotoMetadata:
-    """The metadata of a photo ``measurements/leaf<ID>_photo.jpg`` (or ``_stereo``)."""
+    """The metadata of a photo ``measurements/leaf<ID>_photo.jpg`` (or ``_stereo``).
+
+    Parameters
+    ----------
+    f : File
+        The file of the ``measurements`` fileset.
+    """
     return _metadata(PhotoMetadata, f)
 
 
 def photo_metadata(md: PhotoMetadata) -> dict[str, Any]:
-    """The metadata dict to store with a photo (``Scan.append_file``)."""
+    """The metadata dict to store with a photo (``Scan.append_file``).
+
+    Parameters
+    ----------
+    md : model
+        The metadata to store with the file.
+    """
     return md.model_dump(mode="json", by_alias=True, exclude_none=True)
 
 
@@ -202,6 +360,11 @@ def read_journal(scan: Scan) -> list[JournalEvent]:
 
     A torn last line (an interrupted append) is left out; a complete line that is no event, or
     an event that does not follow its model, is an error naming the line.
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
     """
     if not scan.has_fileset(MEASUREMENTS) or not scan.get_fileset(MEASUREMENTS).has_file(JOURNAL_FILE_ID):
         return []
@@ -217,7 +380,13 @@ def read_journal(scan: Scan) -> list[JournalEvent]:
 
 
 def unfinished_leaves(events: list[JournalEvent]) -> list[int]:
-    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there)."""
+    """Leaves whose latest visit has a ``start`` but no ``done`` (the probe was interrupted there).
+
+    Parameters
+    ----------
+    events : list of JournalEvent
+        Journal events, in order (:func:`read_journal`).
+    """
     state: dict[int, bool] = {}
     for e in events:
         if e.leaf_id is None:
@@ -230,5 +399,11 @@ def unfinished_leaves(events: list[JournalEvent]) -> list[int]:
 
 
 def journal_line(event: JournalEvent) -> bytes:
-    """One journal line (UTF-8 JSON and a newline) of ``event``."""
+    """One journal line (UTF-8 JSON and a newline) of ``event``.
+
+    Parameters
+    ----------
+    event : JournalEvent
+        The event.
+    """
     return event.to_line()

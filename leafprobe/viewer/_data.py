@@ -110,6 +110,9 @@ class ScanView:
         What the scan lacks yet (the stages to run), said on the page.
     base_z_m : float
         Height of the plant's base, metres.
+    advice_rows : list of dict
+        One row per analysed measurement for the placement advice
+        (:func:`leafprobe.sampling.placement_advice`): leaf, location, flags, point (mm), parameters.
     """
 
     scan_id: str
@@ -120,8 +123,6 @@ class ScanView:
     missing: list[str] = field(default_factory=list)
     #: z of the pot rim, metres (leaf heights are given above it).
     base_z_m: float = -0.315
-    #: One row per analysed measurement for the placement advice
-    #: (:func:`leafprobe.sampling.placement_advice`): leaf, location, flags, point (mm), parameters.
     advice_rows: list[dict[str, Any]] = field(default_factory=list)
 
     @property
