@@ -271,6 +271,63 @@ def _place_blade(b: _Builder, leaf_id: int, vl: NDArray, fl: NDArray, uvl: NDArr
     return True
 
 
+def _add_stem(b: _Builder, path: NDArray, radii: NDArray, *, sides: int) -> None:
+    """A stem tube along ``path`` (metres, radius ``radii`` per point), mesh and obstacle."""
+    sv, sf = tube(path, radii, sides=sides)
+    b.add(sv, sf, Part.STEM)
+    b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+
+
+@dataclass(frozen=True)
+class _BladePose:
+    """Where a petiolate blade sits (metres, world frame): the petiole leaves ``node`` along
+    ``pet_dir``; the blade's midrib runs along ``axis`` from its base, its centre ``centre`` at
+    ``x_c`` from the base, its face ``normal``."""
+
+    node: NDArray
+    pet_dir: NDArray
+    pet_len: float
+    axis: NDArray
+    normal: NDArray
+    centre: NDArray
+    x_c: float
+
+
+def _blade_pose(node: NDArray, az: float, *, pet_len: float, pet_el: float, blade_el: float, roll: float,
+                x_c: float, node_gap: float) -> _BladePose:
+    """Pose of a blade on a petiole from a stem node.
+
+    The petiole leaves ``node_gap`` out from the node towards azimuth ``az`` (radians), rising
+    ``pet_el`` above the horizontal for ``pet_len``; the midrib rises ``blade_el`` and the blade
+    rolls ``roll`` about it; the blade centre is ``x_c`` along the midrib (metres, radians).
+    """
+    dirh = np.array([np.cos(az), np.sin(az), 0.0])
+    pet_dir = np.cos(pet_el) * dirh + [0, 0, np.sin(pet_el)]
+    base = node + node_gap * dirh + pet_len * pet_dir
+    axis = np.cos(blade_el) * dirh + [0, 0, np.sin(blade_el)]
+    side = _unit(np.cross([0, 0, 1.0], axis))
+    up = _unit(np.cross(axis, side))
+    normal = np.cos(roll) * up + np.sin(roll) * side
+    return _BladePose(node=node, pet_dir=pet_dir, pet_len=pet_len, axis=axis, normal=normal,
+                      centre=base + x_c * axis, x_c=x_c)
+
+
+def _add_petiolate_blade(b: _Builder, leaf_id: int, pose: _BladePose, outline, height, *, rings: int,
+                         sectors: int, pet_ctrl: float, petiole_r: float, margin: float,
+                         placed: list[tuple[NDArray, NDArray]]) -> bool:
+    """Mesh the blade (``outline(theta)``, ``height(x, y)``, metres) at ``pose``, join it to its
+    node by a petiole (control point ``pet_ctrl`` of the petiole's length out), and add both when
+    clear of what is there (``placed`` gets the blade's centre and normal); ``False`` if not."""
+    vl, fl, uvl = star_blade(outline, rings=rings, sectors=sectors, height=height)
+    frame = frame_from_normal(pose.normal, pose.axis)
+    blade_base = pose.centre + frame @ np.array([-pose.x_c, 0.0, float(height(np.array(-pose.x_c), np.array(0.0)))])
+    pet = _bezier(pose.node, pose.node + pet_ctrl * pose.pet_len * pose.pet_dir, blade_base, 8)
+    if not _place_blade(b, leaf_id, vl, fl, uvl, frame, pose.centre, pet, petiole_r, margin):
+        return False
+    placed.append((pose.centre, frame[:, 2]))
+    return True
+
+
 # ------------------------------------------------------------------------------------- species
 def _pilea(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
            margin: float) -> list[tuple[NDArray, NDArray]]:
@@ -279,9 +336,7 @@ def _pilea(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.G
     top = np.array([center[0] + lean[0], center[1] + lean[1], soil_z + stem_h])
     bottom = np.array([center[0], center[1], soil_z - 0.003])
     stem_path = _bezier(bottom, (bottom + top) / 2 + [0, 0, 0.005], top, 24)
-    sv, sf = tube(stem_path, np.linspace(0.0055, 0.0035, 24), sides=10, cap_end=True)
-    b.add(sv, sf, Part.STEM)
-    b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+    _add_stem(b, stem_path, np.linspace(0.0055, 0.0035, 24), sides=10)
     golden = np.deg2rad(137.5)
     az0 = rng.uniform(0, 2 * np.pi)
     placed: list[tuple[NDArray, NDArray]] = []
@@ -379,9 +434,7 @@ def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.ra
         tip[2] = min(tip[2], -0.125)
         mid = 0.5 * (base + tip) + np.r_[rng.normal(0, 0.006, 2), 0.0]
         path = _bezier(base, mid, tip, 60)
-        sv, sf = tube(path, np.linspace(0.0032, 0.0013, 60), sides=8, cap_end=True)
-        b.add(sv, sf, Part.STEM)
-        b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+        _add_stem(b, path, np.linspace(0.0032, 0.0013, 60), sides=8)
         stems.append(path)
     if n_stems == 1:
         share = [n]
@@ -409,19 +462,12 @@ def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.ra
                 width = length * rng.uniform(0.6, 0.85)
                 pet_len = length * rng.uniform(0.25, 0.5)
                 pet_el = rng.uniform(np.deg2rad(25), np.deg2rad(60))
-                dirh = np.array([np.cos(az), np.sin(az), 0.0])
-                pet_dir = np.cos(pet_el) * dirh + [0, 0, np.sin(pet_el)]
-                base = node + pet_len * pet_dir + 0.002 * dirh
                 blade_el = rng.uniform(np.deg2rad(-25), np.deg2rad(35)) if not young else rng.uniform(0.4, 1.1)
-                axis = np.cos(blade_el) * dirh + [0, 0, np.sin(blade_el)]
-                side = _unit(np.cross([0, 0, 1.0], axis))
-                roll = rng.normal(0, 0.25)
-                up = _unit(np.cross(axis, side))
-                normal = np.cos(roll) * up + np.sin(roll) * side
                 x_c = 0.42 * length
-                centre = base + x_c * axis
-                if not (-0.30 < centre[2] < -0.115):
-                    logger.debug("leaf %d attempt %d: centre z %.3f out of range", leaf_id, attempt, centre[2])
+                pose = _blade_pose(node, az, pet_len=pet_len, pet_el=pet_el, blade_el=blade_el,
+                                   roll=rng.normal(0, 0.25), x_c=x_c, node_gap=0.002)
+                if not (-0.30 < pose.centre[2] < -0.115):
+                    logger.debug("leaf %d attempt %d: centre z %.3f out of range", leaf_id, attempt, pose.centre[2])
                     continue
                 arch = rng.uniform(0.3, 1.6) / length  # midrib arching (1/m)
                 fold = rng.uniform(0.0, 1.6) / width   # halves folded up (1/m)
@@ -430,13 +476,8 @@ def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.ra
                 def height(x, y, a=arch, f=fold):
                     return -0.5 * a * x * x + 0.5 * f * y * y
 
-                rings = 7 if young else 10
-                vl, fl, uvl = star_blade(outline, rings=rings, sectors=48, height=height)
-                frame = frame_from_normal(normal, axis)
-                blade_base = centre + frame @ np.array([-x_c, 0.0, height(np.array(-x_c), np.array(0.0))])
-                pet = _bezier(node, node + 0.5 * pet_len * pet_dir, blade_base, 8)
-                if _place_blade(b, leaf_id, vl, fl, uvl, frame, centre, pet, 0.0009, margin):
-                    placed.append((centre, frame[:, 2]))
+                if _add_petiolate_blade(b, leaf_id, pose, outline, height, rings=7 if young else 10, sectors=48,
+                                        pet_ctrl=0.5, petiole_r=0.0009, margin=margin, placed=placed):
                     ok = True
                     break
             if not ok:
@@ -495,17 +536,13 @@ def _rosette(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random
     internode = 0.0016  # the rosette's compressed stem: each younger leaf a little higher
     bottom = np.array([center[0], center[1], soil_z - 0.003])
     crown_top = crown + [0, 0, internode * n]
-    sv, sf = tube(_bezier(bottom, 0.5 * (bottom + crown_top), crown_top, 30), np.linspace(0.0028, 0.0020, 30),
-                  sides=10)
-    b.add(sv, sf, Part.STEM)
-    b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+    _add_stem(b, _bezier(bottom, 0.5 * (bottom + crown_top), crown_top, 30), np.linspace(0.0028, 0.0020, 30),
+              sides=10)
     if rng.random() < 0.5:  # a bolting inflorescence stem
         top = crown_top + [rng.normal(0, 0.01), rng.normal(0, 0.01), rng.uniform(0.10, 0.16)]
         top[2] = min(top[2], -0.13)
         path = _bezier(crown_top, 0.5 * (crown_top + top) + np.r_[rng.normal(0, 0.005, 2), 0.0], top, 120)
-        bv, bf = tube(path, np.linspace(0.0011, 0.0006, 120), sides=6)
-        b.add(bv, bf, Part.STEM)
-        b.add_obstacle(bv, max_circumradius(bv, bf), -1, False)
+        _add_stem(b, path, np.linspace(0.0011, 0.0006, 120), sides=6)
     golden = np.deg2rad(137.5)
     az0 = rng.uniform(0, 2 * np.pi)
     placed: list[tuple[NDArray, NDArray]] = []
@@ -519,27 +556,16 @@ def _rosette(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random
             width = length * rng.uniform(0.42, 0.62)
             pet_len = (0.25 + 0.45 * age) * length * rng.uniform(0.7, 1.2)
             az = az0 + i * golden + rng.normal(0, 0.15 + 0.6 * relax)
-            dirh = np.array([np.cos(az), np.sin(az), 0.0])
-            node = crown + [0, 0, internode * i] + 0.0018 * dirh  # on the crown's surface
+            node = crown + [0, 0, internode * i] + 0.0018 * np.array([np.cos(az), np.sin(az), 0.0])  # on the crown
             pet_el = np.deg2rad(rng.uniform(5, 25) + 45 * (1 - age) ** 1.5) + relax * rng.uniform(0, 0.4)
-            pet_dir = np.cos(pet_el) * dirh + [0, 0, np.sin(pet_el)]
-            base = node + 0.002 * dirh + pet_len * pet_dir
             blade_el = np.deg2rad(rng.uniform(-5, 25) + 45 * (1 - age) ** 1.5) + relax * rng.uniform(0, 0.5)
-            axis = np.cos(blade_el) * dirh + [0, 0, np.sin(blade_el)]
-            side = _unit(np.cross([0, 0, 1.0], axis))
-            up = _unit(np.cross(axis, side))
-            roll = rng.normal(0, 0.2)
-            normal = np.cos(roll) * up + np.sin(roll) * side
             x_c = 0.56 * length
-            centre = base + x_c * axis
+            pose = _blade_pose(node, az, pet_len=pet_len, pet_el=pet_el, blade_el=blade_el,
+                               roll=rng.normal(0, 0.2), x_c=x_c, node_gap=0.002)
             outline = _spatulate_outline(length, width, x_c, rng)
             height = _curled_height(length, width, rng, cup=(0.4, 1.5), arch=(-0.5, 0.8))
-            vl, fl, uvl = star_blade(outline, rings=7, sectors=40, height=height)
-            frame = frame_from_normal(normal, axis)
-            blade_base = centre + frame @ np.array([-x_c, 0.0, float(height(np.array(-x_c), np.array(0.0)))])
-            pet = _bezier(node, node + 0.6 * pet_len * pet_dir, blade_base, 8)
-            if _place_blade(b, i, vl, fl, uvl, frame, centre, pet, 0.0007, margin):
-                placed.append((centre, frame[:, 2]))
+            if _add_petiolate_blade(b, i, pose, outline, height, rings=7, sectors=40, pet_ctrl=0.6,
+                                    petiole_r=0.0007, margin=margin, placed=placed):
                 ok = True
                 break
         if not ok:
@@ -564,9 +590,7 @@ def _seedling(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.rando
         tip = base + np.r_[rng.normal(0, 0.008, 2) + 0.25 * off, height]
         mid = 0.5 * (base + tip) + np.r_[rng.normal(0, 0.004, 2), 0.0]
         path = _bezier(base, mid, tip, 40)
-        sv, sf = tube(path, np.linspace(0.0019, 0.0011, 40), sides=8, cap_end=True)
-        b.add(sv, sf, Part.STEM)
-        b.add_obstacle(sv, max_circumradius(sv, sf), -1, False)
+        _add_stem(b, path, np.linspace(0.0019, 0.0011, 40), sides=8)
         seg = np.cumsum(np.r_[0, np.linalg.norm(np.diff(path, axis=0), axis=1)])
         n_pairs = int(np.ceil(m / 2))
         gap = rng.uniform(0.012, 0.022)  # internode below the top pair
@@ -581,7 +605,6 @@ def _seedling(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.rando
                 node = np.array([np.interp(s * seg[-1], seg, path[:, d]) for d in range(3)])
                 age = min(1.0, pair / max(n_pairs - 1, 1)) if n_pairs > 1 else 0.5
                 az = az0 + pair * 0.5 * np.pi + (j % 2) * np.pi + rng.normal(0, 0.12 + 0.5 * relax)
-                dirh = np.array([np.cos(az), np.sin(az), 0.0])
                 if pair == 0 and n_pairs > 1:  # the young pair at the tip: small, upright, close
                     length = rng.uniform(0.010, 0.018)
                     pet_el = rng.uniform(1.0, 1.3) - 0.4 * relax
@@ -593,25 +616,15 @@ def _seedling(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.rando
                 length *= 1 - 0.3 * relax
                 width = length * rng.uniform(0.55, 0.8)
                 pet_len = length * rng.uniform(0.25, 0.55)
-                pet_dir = np.cos(pet_el) * dirh + [0, 0, np.sin(pet_el)]
-                bbase = node + 0.0015 * dirh + pet_len * pet_dir
-                axis = np.cos(blade_el) * dirh + [0, 0, np.sin(blade_el)]
-                side = _unit(np.cross([0, 0, 1.0], axis))
-                up = _unit(np.cross(axis, side))
-                roll = rng.normal(0, 0.2)
-                normal = np.cos(roll) * up + np.sin(roll) * side
                 x_c = 0.42 * length
-                centre = bbase + x_c * axis
-                if not (-0.30 < centre[2] < -0.12):
+                pose = _blade_pose(node, az, pet_len=pet_len, pet_el=pet_el, blade_el=blade_el,
+                                   roll=rng.normal(0, 0.2), x_c=x_c, node_gap=0.0015)
+                if not (-0.30 < pose.centre[2] < -0.12):
                     continue
                 outline = _rhomboid_outline(length, width, x_c, rng.uniform(0.0, 0.05), rng)
                 height = _curled_height(length, width, rng, cup=(0.0, 1.6), arch=(-0.4, 1.0))
-                vl, fl, uvl = star_blade(outline, rings=7, sectors=40, height=height)
-                frame = frame_from_normal(normal, axis)
-                blade_base = centre + frame @ np.array([-x_c, 0.0, float(height(np.array(-x_c), np.array(0.0)))])
-                pet = _bezier(node, node + 0.5 * pet_len * pet_dir, blade_base, 8)
-                if _place_blade(b, leaf_id, vl, fl, uvl, frame, centre, pet, 0.0007, margin):
-                    placed.append((centre, frame[:, 2]))
+                if _add_petiolate_blade(b, leaf_id, pose, outline, height, rings=7, sectors=40, pet_ctrl=0.5,
+                                        petiole_r=0.0007, margin=margin, placed=placed):
                     ok = True
                     break
             if not ok:
