@@ -353,7 +353,9 @@ class SegmentParams(_Model):
     smooth sheets (neighbours within 1.75 cells whose local normals agree within
     ``smooth_angle_deg``, samples of planarity at least ``min_planarity``), so that leaves touching
     at a crease or at their bases (a rosette, the young pair at a stem tip) stay apart;
-    ``"hdbscan"`` clusters on density alone. A leaf still not flat after splitting is flagged
+    ``"hdbscan"`` clusters on density alone. A piece with at least ``sliver_share`` of its samples
+    touching one larger piece is a sliver of it (a bend, a rolled margin, a carved leaf's lower
+    shell) and joins it (1 disables). A leaf still not flat after splitting is flagged
     ``unresolved``. Targets: flags ``too_small`` below ``min_probe_area_cm2``,
     ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
     ``max_curl_ratio`` x width.
@@ -373,6 +375,7 @@ class SegmentParams(_Model):
     merge_distance_mm: float = Field(15.0, ge=0)
     merge_angle_deg: float = Field(15.0, ge=0, le=90)
     max_flatness: float = Field(0.35, gt=0, le=1)
+    sliver_share: float = Field(0.7, gt=0, le=1)
     min_probe_area_cm2: float = Field(4.0, ge=0)
     max_thickness_ratio: float = Field(0.3, gt=0)
     max_curl_ratio: float = Field(0.25, gt=0)

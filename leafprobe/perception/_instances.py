@@ -18,7 +18,11 @@
    sheets stacked within ``shell_gap_m``, one over the other); two clusters that touch and whose trimmed-plane normals differ by at
    most ``merge_angle_deg`` (15°, as the Plant3DImager reference), or whose centroids are within
    ``merge_distance_m`` (15 mm) at that angle and still touch, when the union is still flat.
-5. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
+5. **Slivers:** a cluster with at least ``sliver_share`` (70 %) of its samples touching one
+   larger cluster is a piece of it (a bend the smooth graph did not cross, a rolled margin, the
+   lower shell of a carved leaf) and joins it, whatever its normal: a leaf of its own touches
+   its neighbour along one edge only.
+6. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
    when both halves are flat and large enough.
 """
 
@@ -182,6 +186,45 @@ def _merge(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: floa
     return _relabel(np.where(labels >= 0, roots[np.maximum(labels, 0)], -1))
 
 
+def _join_slivers(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
+                  min_share: float) -> NDArray[np.int64]:
+    """Join each cluster most of whose samples touch one larger cluster into that cluster.
+
+    A leaf the smooth graph cut apart (a bend, a rolled margin, the lower shell of a carved leaf)
+    leaves slivers: pieces that are mostly boundary, at least ``min_share`` of their samples
+    within ``contact_m`` of one neighbour. A separate leaf touching another is a sheet of its
+    own that touches it along one edge only (a share of about two samples over its width), so it
+    stays apart. Smallest clusters first; each join is followed by a recount.
+    """
+    out = labels.copy()
+    if out.max() < 1:
+        return out
+    pairs = cKDTree(p).query_pairs(contact_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return out
+    both = np.concatenate([pairs, pairs[:, ::-1]])  # (sample, its neighbour) both ways
+    while True:
+        la, lb = out[both[:, 0]], out[both[:, 1]]
+        cross = (la >= 0) & (lb >= 0) & (la != lb)
+        sizes = np.bincount(out[out >= 0], minlength=out.max() + 1)
+        # unique (sample, neighbouring cluster): samples of each cluster touching each neighbour
+        key = np.unique(both[cross, 0] * (out.max() + 1) + lb[cross])
+        smp, nbr = np.divmod(key, out.max() + 1)
+        own = out[smp]
+        pk, cnt = np.unique(own * (out.max() + 1) + nbr, return_counts=True)
+        small, big = np.divmod(pk, out.max() + 1)
+        share = cnt / sizes[small]
+        ok = (share >= min_share) & (sizes[big] > sizes[small])
+        if not ok.any():
+            return _relabel(out)
+        # the smallest sliver first, into the neighbour it touches most
+        cand = np.flatnonzero(ok)
+        i = cand[np.lexsort((-share[cand], sizes[small[cand]]))[0]]
+        logger.debug("sliver %d (%d samples, %.0f%% touching) joins cluster %d", small[i], sizes[small[i]],
+                     100 * share[i], big[i])
+        out[out == small[i]] = big[i]
+
+
 def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
            min_samples: int, seed: int) -> NDArray[np.int64]:
     from sklearn.cluster import KMeans
@@ -251,7 +294,7 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
                    reassign_m: float = 0.005, merge_distance_m: float = 0.015,
                    merge_angle_deg: float = 15.0, max_flatness: float = 0.35, seed: int = 0,
                    method: str = "hdbscan", smooth_angle_deg: float = 20.0, min_planarity: float = 0.3,
-                   shell_gap_m: float = 0.012) -> NDArray[np.int64]:
+                   shell_gap_m: float = 0.012, sliver_share: float = 0.7) -> NDArray[np.int64]:
     """Instance label of each leaf point (see the module docstring).
 
     Parameters
@@ -287,6 +330,9 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     shell_gap_m : float
         With ``"smooth"``, two parallel sheets stacked less than this apart along their normal,
         one over the other, are the two shells of one carved leaf and are joined.
+    sliver_share : float
+        A cluster with at least this share of its samples touching one larger cluster is a piece
+        of it and joins it (1 disables).
 
     Returns
     -------
@@ -331,6 +377,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     lab = _merge(q, lab, contact_m=1.75 * cell, merge_distance_m=merge_distance_m,
                  merge_angle_deg=merge_angle_deg, max_flatness=max_flatness,
                  absorb_samples=2 * min_cluster, shell_gap_m=shell_gap_m if method == "smooth" else 0.0)
+    if sliver_share < 1.0:
+        lab = _join_slivers(q, lab, contact_m=1.75 * cell, min_share=sliver_share)
     lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
     # every point takes the label of its nearest sample
     t = cKDTree(q)

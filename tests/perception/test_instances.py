@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from leafprobe.perception._instances import _merge, _split, leaf_instances, plane_fit
+from leafprobe.perception._instances import _join_slivers, _merge, _split, leaf_instances, plane_fit
 
 from leafclouds import carved_leaf
 
@@ -123,3 +123,26 @@ def test_noise_samples_do_not_join_distant_clusters_in_the_merge():
                  max_flatness=0.35, absorb_samples=0)
     assert out.max() == 2
     assert len({out[-1], out[len(a) + 1], out[10]}) == 3
+
+
+def test_a_sliver_along_a_leaf_joins_it_but_a_touching_leaf_does_not():
+    """A strip the smooth graph cut off a leaf's margin (rolled up 50 degrees, 3 mm wide, most of
+    its samples touching the leaf) joins the leaf; a leaf of its own touching the same leaf
+    along an edge (at the same angle) stays apart."""
+    rng = np.random.default_rng(4)
+    u = rng.random((4000, 2)) * [0.03, 0.02]
+    blade = np.column_stack([u[:, 0], u[:, 1], np.zeros(len(u))])
+    t = np.radians(50)
+    w = rng.random((400, 2)) * [0.03, 0.003]
+    margin = np.column_stack([w[:, 0], 0.02 + w[:, 1] * np.cos(t), w[:, 1] * np.sin(t)])
+    v = rng.random((3000, 2)) * [0.03, 0.02]
+    other = np.column_stack([v[:, 0], -v[:, 1] * np.cos(t), v[:, 1] * np.sin(t)])
+    p = np.concatenate([blade, margin, other])
+    lab = np.repeat([0, 1, 2], [len(blade), len(margin), len(other)])
+    out = _join_slivers(p, lab, contact_m=0.0035, min_share=0.7)
+    assert len(np.unique(out[lab < 2])) == 1  # blade and its margin: one leaf
+    assert out[lab == 2][0] != out[0] and len(np.unique(out[lab == 2])) == 1  # the other leaf apart
+    # the same margin cut 12 mm wide is mostly a sheet of its own (a third touching): it stays
+    wide = np.column_stack([w[:, 0], 0.02 + 4 * w[:, 1] * np.cos(t), 4 * w[:, 1] * np.sin(t)])
+    out = _join_slivers(np.concatenate([blade, wide]), lab[lab < 2], contact_m=0.0035, min_share=0.7)
+    assert len(np.unique(out)) == 2
