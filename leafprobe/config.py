@@ -355,7 +355,9 @@ class SegmentParams(_Model):
     at a crease or at their bases (a rosette, the young pair at a stem tip) stay apart;
     ``"hdbscan"`` clusters on density alone. A piece with at least ``sliver_share`` of its samples
     touching one larger piece is a sliver of it (a bend, a rolled margin, a carved leaf's lower
-    shell) and joins it (1 disables). A leaf still not flat after splitting is flagged
+    shell) and joins it (1 disables); so does a piece under ``cut_piece_area_cm2`` (0 disables)
+    that hangs on its neighbour by a seam at least 1.5 times its width (the tip of a curled leaf
+    beyond a fold). A leaf still not flat after splitting is flagged
     ``unresolved``. Targets: flags ``too_small`` below ``min_probe_area_cm2``,
     ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
     ``max_curl_ratio`` x width.
@@ -376,6 +378,7 @@ class SegmentParams(_Model):
     merge_angle_deg: float = Field(15.0, ge=0, le=90)
     max_flatness: float = Field(0.35, gt=0, le=1)
     sliver_share: float = Field(0.7, gt=0, le=1)
+    cut_piece_area_cm2: float = Field(4.0, ge=0)
     min_probe_area_cm2: float = Field(4.0, ge=0)
     max_thickness_ratio: float = Field(0.3, gt=0)
     max_curl_ratio: float = Field(0.25, gt=0)

@@ -21,7 +21,10 @@
 5. **Slivers:** a cluster with at least ``sliver_share`` (70 %) of its samples touching one
    larger cluster is a piece of it (a bend the smooth graph did not cross, a rolled margin, the
    lower shell of a carved leaf) and joins it, whatever its normal: a leaf of its own touches
-   its neighbour along one edge only.
+   its neighbour along one edge only. A piece smaller than ``piece_area_m2`` that hangs on a
+   larger cluster by its whole width (a seam at least 1.5 times its width: the tip of a curled
+   leaf beyond a fold) joins it too; a leaf of its own touches at its base or along part of an
+   edge.
 6. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
    when both halves are flat and large enough.
 """
@@ -225,6 +228,47 @@ def _join_slivers(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_
         out[out == small[i]] = big[i]
 
 
+def _join_cut_pieces(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
+                     max_samples: int, min_ratio: float = 1.5) -> NDArray[np.int64]:
+    """Join a small piece (at most ``max_samples`` samples) to the neighbour it hangs on by its
+    whole width: the seam (samples of either within ``contact_m`` of the other) spans at least
+    ``min_ratio`` times the piece's width (``sqrt(12 λ2)`` of its samples). A cut across one
+    curled leaf (the tip beyond a fold) leaves such a seam; a leaf of its own touches its
+    neighbour at its base or along part of an edge, a seam shorter than its width."""
+    out = labels.copy()
+    pairs = cKDTree(p).query_pairs(contact_m, output_type="ndarray")
+    if out.max() < 1 or len(pairs) == 0:
+        return out
+    changed = True
+    while changed:
+        changed = False
+        sizes = np.bincount(out[out >= 0], minlength=out.max() + 1)
+        la, lb = out[pairs[:, 0]], out[pairs[:, 1]]
+        cross = (la >= 0) & (lb >= 0) & (la != lb)
+        for small in np.argsort(sizes):
+            if sizes[small] == 0 or sizes[small] > max_samples:
+                continue
+            touch = cross & ((la == small) | (lb == small))
+            if not touch.any():
+                continue
+            other = np.where(la[touch] == small, lb[touch], la[touch])
+            big = int(np.bincount(other).argmax())
+            if sizes[big] <= sizes[small]:
+                continue
+            seam = np.unique(pairs[touch][other == big].ravel())
+            if len(seam) < 6:
+                continue
+            span = np.sqrt(12 * plane_fit(p[seam], iterations=0)[2][0])
+            width = np.sqrt(12 * plane_fit(p[out == small], iterations=0)[2][1])
+            if span >= min_ratio * width:
+                logger.debug("piece %d (%d samples) hangs on %d by a %.1f mm seam (width %.1f mm): joined",
+                             small, sizes[small], big, span * 1e3, width * 1e3)
+                out[out == small] = big
+                changed = True
+                break
+    return _relabel(out)
+
+
 def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
            min_samples: int, seed: int) -> NDArray[np.int64]:
     from sklearn.cluster import KMeans
@@ -294,7 +338,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
                    reassign_m: float = 0.005, merge_distance_m: float = 0.015,
                    merge_angle_deg: float = 15.0, max_flatness: float = 0.35, seed: int = 0,
                    method: str = "hdbscan", smooth_angle_deg: float = 20.0, min_planarity: float = 0.3,
-                   shell_gap_m: float = 0.012, sliver_share: float = 0.7) -> NDArray[np.int64]:
+                   shell_gap_m: float = 0.012, sliver_share: float = 0.7,
+                   piece_area_m2: float = 0.0) -> NDArray[np.int64]:
     """Instance label of each leaf point (see the module docstring).
 
     Parameters
@@ -333,6 +378,9 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     sliver_share : float
         A cluster with at least this share of its samples touching one larger cluster is a piece
         of it and joins it (1 disables).
+    piece_area_m2 : float
+        A cluster smaller than a leaf of this area (one face, m^2) that hangs on a larger one by a
+        seam at least 1.5 times its width joins it (0 disables).
 
     Returns
     -------
@@ -379,6 +427,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
                  absorb_samples=2 * min_cluster, shell_gap_m=shell_gap_m if method == "smooth" else 0.0)
     if sliver_share < 1.0:
         lab = _join_slivers(q, lab, contact_m=1.75 * cell, min_share=sliver_share)
+    if piece_area_m2 > 0:
+        lab = _join_cut_pieces(q, lab, contact_m=1.75 * cell, max_samples=int(2 * piece_area_m2 / cell**2))
     lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
     # every point takes the label of its nearest sample
     t = cKDTree(q)

@@ -159,7 +159,7 @@ def segment_points(points: ArrayLike, *, voxel_m: float | None = None,
             merge_distance_m=params.merge_distance_mm * 1e-3, merge_angle_deg=params.merge_angle_deg,
             max_flatness=params.max_flatness, seed=params.seed, method=params.instance_method,
             smooth_angle_deg=params.smooth_angle_deg, min_planarity=params.min_planarity,
-            sliver_share=params.sliver_share,
+            sliver_share=params.sliver_share, piece_area_m2=params.cut_piece_area_cm2 * 1e-4,
         )
         full = np.full(n, -1, dtype=np.int64)
         full[leaf_idx] = inst

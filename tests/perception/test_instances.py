@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from leafprobe.perception._instances import _join_slivers, _merge, _split, leaf_instances, plane_fit
+from leafprobe.perception._instances import (
+    _join_cut_pieces,
+    _join_slivers,
+    _merge,
+    _split,
+    leaf_instances,
+    plane_fit,
+)
 
 from leafclouds import carved_leaf
 
@@ -146,3 +153,24 @@ def test_a_sliver_along_a_leaf_joins_it_but_a_touching_leaf_does_not():
     wide = np.column_stack([w[:, 0], 0.02 + 4 * w[:, 1] * np.cos(t), 4 * w[:, 1] * np.sin(t)])
     out = _join_slivers(np.concatenate([blade, wide]), lab[lab < 2], contact_m=0.0035, min_share=0.7)
     assert len(np.unique(out)) == 2
+
+
+def test_the_tip_beyond_a_fold_joins_its_leaf_but_a_small_leaf_at_its_base_does_not():
+    """A blade 30 x 20 mm whose last 8 mm fold down 60 degrees across its whole width (the tip
+    cut off by the smooth graph) is one leaf; a small leaf (10 x 8 mm) touching the blade's
+    corner with its base stays a leaf of its own."""
+    rng = np.random.default_rng(5)
+    u = rng.random((3000, 2)) * [0.03, 0.02]
+    blade = np.column_stack([u[:, 0], u[:, 1], np.zeros(len(u))])
+    t = np.radians(60)
+    w = rng.random((800, 2)) * [0.008, 0.02]
+    tip = np.column_stack([0.03 + w[:, 0] * np.cos(t), w[:, 1], -w[:, 0] * np.sin(t)])
+    v = rng.random((400, 2)) * [0.010, 0.008]
+    small = np.column_stack([-0.001 - v[:, 0], -0.001 - v[:, 1], 0.3 * v[:, 0]])
+    p = np.concatenate([blade, tip, small])
+    lab = np.repeat([0, 1, 2], [len(blade), len(tip), len(small)])
+    out = _join_cut_pieces(p, lab, contact_m=0.0035, max_samples=1000)
+    assert len(np.unique(out[lab < 2])) == 1
+    assert len(np.unique(out)) == 2 and out[lab == 2][0] != out[0]
+    # a piece larger than max_samples is left alone
+    assert len(np.unique(_join_cut_pieces(p, lab, contact_m=0.0035, max_samples=300))) == 3
