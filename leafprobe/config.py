@@ -382,7 +382,6 @@ class SegmentParams(_Model):
     min_probe_area_cm2: float = Field(4.0, ge=0)
     max_thickness_ratio: float = Field(0.3, gt=0)
     max_curl_ratio: float = Field(0.25, gt=0)
-    seed: int = 0
 
     @field_validator("scales")
     @classmethod

@@ -25,7 +25,7 @@
    larger cluster by its whole width (a seam at least 1.5 times its width: the tip of a curled
    leaf beyond a fold) joins it too; a leaf of its own touches at its base or along part of an
    edge.
-6. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
+6. **Split** a cluster that is not flat (two leaves joined at their edges) into two with 2-means,
    when both halves are flat and large enough.
 """
 
@@ -269,10 +269,28 @@ def _join_cut_pieces(p: NDArray[np.float64], labels: NDArray[np.int64], *, conta
     return _relabel(out)
 
 
-def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
-           min_samples: int, seed: int) -> NDArray[np.int64]:
-    from sklearn.cluster import KMeans
+def _two_means(x: NDArray[np.float64], iterations: int = 50) -> NDArray[np.int64]:
+    """2-means (Lloyd) of points started from their mean +- one standard deviation along the
+    principal axis: deterministic, and in numpy (scikit-learn's KMeans spends most of its time
+    starting threads on clouds of a few thousand samples)."""
+    c = x.mean(axis=0)
+    w, v = np.linalg.eigh(np.cov((x - c).T))
+    step = v[:, -1] * np.sqrt(max(w[-1], 0.0))
+    centres = np.array([c - step, c + step])
+    lab = np.zeros(len(x), dtype=np.int64)
+    for it in range(iterations):
+        new = np.argmin(((x[:, None, :] - centres[None]) ** 2).sum(axis=2), axis=1)
+        if it and (new == lab).all():
+            break
+        lab = new
+        if lab.min() == lab.max():
+            break
+        centres = np.array([x[lab == k].mean(axis=0) for k in (0, 1)])
+    return lab
 
+
+def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
+           min_samples: int) -> NDArray[np.int64]:
     out = labels.copy()
     nxt = labels.max() + 1
     for c in range(labels.max() + 1):
@@ -282,8 +300,8 @@ def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: f
         f = _flatness(p[m])
         if f <= max_flatness:
             continue
-        km = KMeans(n_clusters=2, n_init=4, random_state=seed).fit(p[m])
-        halves = [m[km.labels_ == 0], m[km.labels_ == 1]]
+        two = _two_means(p[m])
+        halves = [m[two == 0], m[two == 1]]
         if min(len(h) for h in halves) < min_samples:
             continue
         fh = [_flatness(p[h]) for h in halves]
@@ -336,7 +354,7 @@ def _smooth_components(q: NDArray[np.float64], *, radius_m: float, angle_deg: fl
 def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float = 1.0e-4,
                    max_points: int = 20000, min_samples: int = 8, epsilon_cells: float = 2.0,
                    reassign_m: float = 0.005, merge_distance_m: float = 0.015,
-                   merge_angle_deg: float = 15.0, max_flatness: float = 0.35, seed: int = 0,
+                   merge_angle_deg: float = 15.0, max_flatness: float = 0.35,
                    method: str = "hdbscan", smooth_angle_deg: float = 20.0, min_planarity: float = 0.3,
                    shell_gap_m: float = 0.012, sliver_share: float = 0.7,
                    piece_area_m2: float = 0.0) -> NDArray[np.int64]:
@@ -363,8 +381,6 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         Merge rule (reference: 15 mm, 15°).
     max_flatness : float
         sqrt(λ3/λ2) above which a cluster is not one flat leaf (merge refused, split tried).
-    seed : int
-        Seed of the k-means used for splitting.
     method : {"hdbscan", "smooth"}
         First clustering step (see the module docstring).
     smooth_angle_deg : float
@@ -429,7 +445,7 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         lab = _join_slivers(q, lab, contact_m=1.75 * cell, min_share=sliver_share)
     if piece_area_m2 > 0:
         lab = _join_cut_pieces(q, lab, contact_m=1.75 * cell, max_samples=int(2 * piece_area_m2 / cell**2))
-    lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
+    lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster)
     # every point takes the label of its nearest sample
     t = cKDTree(q)
     d, j = t.query(p, k=1)

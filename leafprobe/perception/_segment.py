@@ -157,7 +157,7 @@ def segment_points(points: ArrayLike, *, voxel_m: float | None = None,
             p[leaf_idx], cell_m=params.seed_voxels * spacing_guess,
             min_leaf_area_m2=params.min_leaf_area_cm2 * 1e-4, max_points=params.hdbscan_max_points,
             merge_distance_m=params.merge_distance_mm * 1e-3, merge_angle_deg=params.merge_angle_deg,
-            max_flatness=params.max_flatness, seed=params.seed, method=params.instance_method,
+            max_flatness=params.max_flatness, method=params.instance_method,
             smooth_angle_deg=params.smooth_angle_deg, min_planarity=params.min_planarity,
             sliver_share=params.sliver_share, piece_area_m2=params.cut_piece_area_cm2 * 1e-4,
         )

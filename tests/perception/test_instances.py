@@ -68,7 +68,7 @@ def test_split_separates_two_leaves_joined_at_an_angle():
     t = np.radians(90)
     right = np.column_stack([-u[:, 0] * np.cos(t) - 0.001, u[:, 1], u[:, 0] * np.sin(t)])
     p = np.concatenate([left, right])
-    out = _split(p, np.zeros(len(p), np.int64), max_flatness=0.35, min_samples=100, seed=0)
+    out = _split(p, np.zeros(len(p), np.int64), max_flatness=0.35, min_samples=100)
     assert out.max() == 1
     truth = np.repeat([0, 1], len(u))
     agree = max((out == truth).mean(), (out != truth).mean())
