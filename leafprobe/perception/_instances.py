@@ -403,8 +403,6 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     (N,) int64 ndarray
         0..K-1 per leaf, -1 for points left out.
     """
-    from sklearn.cluster import HDBSCAN
-
     if method not in ("hdbscan", "smooth"):
         raise InputDataError(f"unknown instance method {method!r}; use 'smooth' or 'hdbscan'")
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -425,6 +423,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         lab = _smooth_components(q, radius_m=1.75 * cell, angle_deg=smooth_angle_deg,
                                  min_planarity=min_planarity, min_size=max(5, min_cluster // 2))
     else:
+        from sklearn.cluster import HDBSCAN  # seconds to import: only when asked for
+
         hd = HDBSCAN(min_cluster_size=min_cluster, min_samples=min(min_samples, len(q) - 1),
                      cluster_selection_epsilon=epsilon_cells * cell, allow_single_cluster=True, copy=True)
         lab = hd.fit_predict(q).astype(np.int64)
