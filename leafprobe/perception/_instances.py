@@ -18,7 +18,14 @@
    sheets stacked within ``shell_gap_m``, one over the other); two clusters that touch and whose trimmed-plane normals differ by at
    most ``merge_angle_deg`` (15°, as the Plant3DImager reference), or whose centroids are within
    ``merge_distance_m`` (15 mm) at that angle and still touch, when the union is still flat.
-5. **Split** a cluster that is not flat (two leaves joined at their edges) into two with k-means,
+5. **Slivers:** a cluster with at least ``sliver_share`` (70 %) of its samples touching one
+   larger cluster is a piece of it (a bend the smooth graph did not cross, a rolled margin, the
+   lower shell of a carved leaf) and joins it, whatever its normal: a leaf of its own touches
+   its neighbour along one edge only. A piece smaller than ``piece_area_m2`` that hangs on a
+   larger cluster by its whole width (a seam at least 1.5 times its width: the tip of a curled
+   leaf beyond a fold) joins it too; a leaf of its own touches at its base or along part of an
+   edge.
+6. **Split** a cluster that is not flat (two leaves joined at their edges) into two with 2-means,
    when both halves are flat and large enough.
 """
 
@@ -182,10 +189,108 @@ def _merge(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: floa
     return _relabel(np.where(labels >= 0, roots[np.maximum(labels, 0)], -1))
 
 
-def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
-           min_samples: int, seed: int) -> NDArray[np.int64]:
-    from sklearn.cluster import KMeans
+def _join_slivers(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
+                  min_share: float) -> NDArray[np.int64]:
+    """Join each cluster most of whose samples touch one larger cluster into that cluster.
 
+    A leaf the smooth graph cut apart (a bend, a rolled margin, the lower shell of a carved leaf)
+    leaves slivers: pieces that are mostly boundary, at least ``min_share`` of their samples
+    within ``contact_m`` of one neighbour. A separate leaf touching another is a sheet of its
+    own that touches it along one edge only (a share of about two samples over its width), so it
+    stays apart. Smallest clusters first; each join is followed by a recount.
+    """
+    out = labels.copy()
+    if out.max() < 1:
+        return out
+    pairs = cKDTree(p).query_pairs(contact_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return out
+    both = np.concatenate([pairs, pairs[:, ::-1]])  # (sample, its neighbour) both ways
+    while True:
+        la, lb = out[both[:, 0]], out[both[:, 1]]
+        cross = (la >= 0) & (lb >= 0) & (la != lb)
+        sizes = np.bincount(out[out >= 0], minlength=out.max() + 1)
+        # unique (sample, neighbouring cluster): samples of each cluster touching each neighbour
+        key = np.unique(both[cross, 0] * (out.max() + 1) + lb[cross])
+        smp, nbr = np.divmod(key, out.max() + 1)
+        own = out[smp]
+        pk, cnt = np.unique(own * (out.max() + 1) + nbr, return_counts=True)
+        small, big = np.divmod(pk, out.max() + 1)
+        share = cnt / sizes[small]
+        ok = (share >= min_share) & (sizes[big] > sizes[small])
+        if not ok.any():
+            return _relabel(out)
+        # the smallest sliver first, into the neighbour it touches most
+        cand = np.flatnonzero(ok)
+        i = cand[np.lexsort((-share[cand], sizes[small[cand]]))[0]]
+        logger.debug("sliver %d (%d samples, %.0f%% touching) joins cluster %d", small[i], sizes[small[i]],
+                     100 * share[i], big[i])
+        out[out == small[i]] = big[i]
+
+
+def _join_cut_pieces(p: NDArray[np.float64], labels: NDArray[np.int64], *, contact_m: float,
+                     max_samples: int, min_ratio: float = 1.5) -> NDArray[np.int64]:
+    """Join a small piece (at most ``max_samples`` samples) to the neighbour it hangs on by its
+    whole width: the seam (samples of either within ``contact_m`` of the other) spans at least
+    ``min_ratio`` times the piece's width (``sqrt(12 λ2)`` of its samples). A cut across one
+    curled leaf (the tip beyond a fold) leaves such a seam; a leaf of its own touches its
+    neighbour at its base or along part of an edge, a seam shorter than its width."""
+    out = labels.copy()
+    pairs = cKDTree(p).query_pairs(contact_m, output_type="ndarray")
+    if out.max() < 1 or len(pairs) == 0:
+        return out
+    changed = True
+    while changed:
+        changed = False
+        sizes = np.bincount(out[out >= 0], minlength=out.max() + 1)
+        la, lb = out[pairs[:, 0]], out[pairs[:, 1]]
+        cross = (la >= 0) & (lb >= 0) & (la != lb)
+        for small in np.argsort(sizes):
+            if sizes[small] == 0 or sizes[small] > max_samples:
+                continue
+            touch = cross & ((la == small) | (lb == small))
+            if not touch.any():
+                continue
+            other = np.where(la[touch] == small, lb[touch], la[touch])
+            big = int(np.bincount(other).argmax())
+            if sizes[big] <= sizes[small]:
+                continue
+            seam = np.unique(pairs[touch][other == big].ravel())
+            if len(seam) < 6:
+                continue
+            span = np.sqrt(12 * plane_fit(p[seam], iterations=0)[2][0])
+            width = np.sqrt(12 * plane_fit(p[out == small], iterations=0)[2][1])
+            if span >= min_ratio * width:
+                logger.debug("piece %d (%d samples) hangs on %d by a %.1f mm seam (width %.1f mm): joined",
+                             small, sizes[small], big, span * 1e3, width * 1e3)
+                out[out == small] = big
+                changed = True
+                break
+    return _relabel(out)
+
+
+def _two_means(x: NDArray[np.float64], iterations: int = 50) -> NDArray[np.int64]:
+    """2-means (Lloyd) of points started from their mean +- one standard deviation along the
+    principal axis: deterministic, and in numpy (scikit-learn's KMeans spends most of its time
+    starting threads on clouds of a few thousand samples)."""
+    c = x.mean(axis=0)
+    w, v = np.linalg.eigh(np.cov((x - c).T))
+    step = v[:, -1] * np.sqrt(max(w[-1], 0.0))
+    centres = np.array([c - step, c + step])
+    lab = np.zeros(len(x), dtype=np.int64)
+    for it in range(iterations):
+        new = np.argmin(((x[:, None, :] - centres[None]) ** 2).sum(axis=2), axis=1)
+        if it and (new == lab).all():
+            break
+        lab = new
+        if lab.min() == lab.max():
+            break
+        centres = np.array([x[lab == k].mean(axis=0) for k in (0, 1)])
+    return lab
+
+
+def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: float,
+           min_samples: int) -> NDArray[np.int64]:
     out = labels.copy()
     nxt = labels.max() + 1
     for c in range(labels.max() + 1):
@@ -195,8 +300,8 @@ def _split(p: NDArray[np.float64], labels: NDArray[np.int64], *, max_flatness: f
         f = _flatness(p[m])
         if f <= max_flatness:
             continue
-        km = KMeans(n_clusters=2, n_init=4, random_state=seed).fit(p[m])
-        halves = [m[km.labels_ == 0], m[km.labels_ == 1]]
+        two = _two_means(p[m])
+        halves = [m[two == 0], m[two == 1]]
         if min(len(h) for h in halves) < min_samples:
             continue
         fh = [_flatness(p[h]) for h in halves]
@@ -249,9 +354,10 @@ def _smooth_components(q: NDArray[np.float64], *, radius_m: float, angle_deg: fl
 def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float = 1.0e-4,
                    max_points: int = 20000, min_samples: int = 8, epsilon_cells: float = 2.0,
                    reassign_m: float = 0.005, merge_distance_m: float = 0.015,
-                   merge_angle_deg: float = 15.0, max_flatness: float = 0.35, seed: int = 0,
+                   merge_angle_deg: float = 15.0, max_flatness: float = 0.35,
                    method: str = "hdbscan", smooth_angle_deg: float = 20.0, min_planarity: float = 0.3,
-                   shell_gap_m: float = 0.012) -> NDArray[np.int64]:
+                   shell_gap_m: float = 0.012, sliver_share: float = 0.7,
+                   piece_area_m2: float = 0.0) -> NDArray[np.int64]:
     """Instance label of each leaf point (see the module docstring).
 
     Parameters
@@ -275,8 +381,6 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         Merge rule (reference: 15 mm, 15°).
     max_flatness : float
         sqrt(λ3/λ2) above which a cluster is not one flat leaf (merge refused, split tried).
-    seed : int
-        Seed of the k-means used for splitting.
     method : {"hdbscan", "smooth"}
         First clustering step (see the module docstring).
     smooth_angle_deg : float
@@ -287,14 +391,18 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     shell_gap_m : float
         With ``"smooth"``, two parallel sheets stacked less than this apart along their normal,
         one over the other, are the two shells of one carved leaf and are joined.
+    sliver_share : float
+        A cluster with at least this share of its samples touching one larger cluster is a piece
+        of it and joins it (1 disables).
+    piece_area_m2 : float
+        A cluster smaller than a leaf of this area (one face, m^2) that hangs on a larger one by a
+        seam at least 1.5 times its width joins it (0 disables).
 
     Returns
     -------
     (N,) int64 ndarray
         0..K-1 per leaf, -1 for points left out.
     """
-    from sklearn.cluster import HDBSCAN
-
     if method not in ("hdbscan", "smooth"):
         raise InputDataError(f"unknown instance method {method!r}; use 'smooth' or 'hdbscan'")
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -315,6 +423,8 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
         lab = _smooth_components(q, radius_m=1.75 * cell, angle_deg=smooth_angle_deg,
                                  min_planarity=min_planarity, min_size=max(5, min_cluster // 2))
     else:
+        from sklearn.cluster import HDBSCAN  # seconds to import: only when asked for
+
         hd = HDBSCAN(min_cluster_size=min_cluster, min_samples=min(min_samples, len(q) - 1),
                      cluster_selection_epsilon=epsilon_cells * cell, allow_single_cluster=True, copy=True)
         lab = hd.fit_predict(q).astype(np.int64)
@@ -331,7 +441,11 @@ def leaf_instances(points: ArrayLike, *, cell_m: float, min_leaf_area_m2: float 
     lab = _merge(q, lab, contact_m=1.75 * cell, merge_distance_m=merge_distance_m,
                  merge_angle_deg=merge_angle_deg, max_flatness=max_flatness,
                  absorb_samples=2 * min_cluster, shell_gap_m=shell_gap_m if method == "smooth" else 0.0)
-    lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster, seed=seed)
+    if sliver_share < 1.0:
+        lab = _join_slivers(q, lab, contact_m=1.75 * cell, min_share=sliver_share)
+    if piece_area_m2 > 0:
+        lab = _join_cut_pieces(q, lab, contact_m=1.75 * cell, max_samples=int(2 * piece_area_m2 / cell**2))
+    lab = _split(q, lab, max_flatness=max_flatness, min_samples=min_cluster)
     # every point takes the label of its nearest sample
     t = cKDTree(q)
     d, j = t.query(p, k=1)
