@@ -115,11 +115,57 @@ def compare(a: np.ndarray, b: np.ndarray, shift: bool = False) -> tuple[float, f
     return float(np.median(d1) * 1000), float(np.median(d2) * 1000), [round(float(v) * 1000, 2) for v in t]
 
 
+def pictures(scan, ref: np.ndarray, pts: np.ndarray, path: Path, title: str) -> None:
+    """Four views' images with their written masks (cleaned by the spatial prior), and the cloud of
+    robot poses (green) over the COLMAP-camera cloud (magenta) from the side and from above."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from leafprobe.io import read_image, read_mask
+
+    masks = list(scan.get_fileset("masks").get_files())
+    images = scan.get_fileset("images")
+    pick = [masks[int(i)] for i in np.linspace(0, len(masks) - 1, 4).round()]
+    fig, axes = plt.subplots(2, 4, figsize=(20, 8.5))
+    for ax, f in zip(axes[0], pick):
+        img = read_image(images.get_file(f.id)).astype(float) / 255
+        m = read_mask(f)
+        over = img * 0.45
+        over[m] = 0.3 * img[m] + 0.7 * np.array([0.1, 1.0, 0.2])
+        ax.imshow(over)
+        ax.set_title(f"{f.id}: mask {int(m.sum())} px (green)")
+        ax.axis("off")
+    views = [("x", "z", 0, 2), ("y", "z", 1, 2), ("x", "y", 0, 1)]
+    for ax, (a, b, i, j) in zip(axes[1], views):
+        ax.scatter(ref[:, i] * 1000, ref[:, j] * 1000, s=0.2, c="m", alpha=0.35, label=f"COLMAP cameras ({len(ref)})")
+        ax.scatter(pts[:, i] * 1000, pts[:, j] * 1000, s=0.2, c="g", alpha=0.35, label=f"robot poses ({len(pts)})")
+        ax.set_xlabel(f"{a} (mm)")
+        ax.set_ylabel(f"{b} (mm)")
+        ax.set_aspect("equal")
+    axes[1][0].legend(markerscale=20, loc="upper left")
+    from scipy.spatial import cKDTree
+
+    d = cKDTree(ref).query(pts)[0] * 1000
+    sc = axes[1][3].scatter(pts[:, 0] * 1000, pts[:, 2] * 1000, s=0.3, c=np.minimum(d, 5.0), cmap="viridis")
+    axes[1][3].set_aspect("equal")
+    axes[1][3].set_title("robot cloud: distance to the COLMAP cloud (mm, x-z)")
+    fig.colorbar(sc, ax=axes[1][3])
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def run(args: list[str]) -> dict:
     ap = argparse.ArgumentParser(prog="bench_real")
     ap.add_argument("--scans", nargs="*", default=list(CAMERAS_OF))
     ap.add_argument("--no-perturbed", action="store_true")
     ap.add_argument("--voxel-mm", type=float, default=1.0)
+    ap.add_argument("--pictures", type=Path, default=ROOT / "tests" / "artifacts",
+                    help="folder for the masks and clouds of every case (real_<scan>_<case>.png)")
     opts = ap.parse_args(args)
     params = ReconstructParams(voxel_mm=opts.voxel_mm, colmap_fallback=False)
     tmp = Path(tempfile.mkdtemp(prefix="bench_real_"))
@@ -163,6 +209,10 @@ def run(args: list[str]) -> dict:
                     "shift_mm": shift,
                     "self_calibration": s["self_calibration"],
                 }
+                if opts.pictures:
+                    pictures(scan, ref, pts, opts.pictures / f"real_{name}_{label}.png",
+                             f"{name}, {label}: fit {s['fit']['score']:.2f}, kept {entry[label]['points_kept']:.2f}, "
+                             f"c2c medians {m1:.2f} / {m2:.2f} mm")
                 shutil.rmtree(scan.path)
             out[name.replace("-", "_")] = entry
             shutil.rmtree(ref_scan.path)

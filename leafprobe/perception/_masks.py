@@ -193,13 +193,24 @@ def plant_mask(image: NDArray[np.uint8], *, threshold: float | None = 0.12, dark
     return out
 
 
-def _inside_convex(points_uv: NDArray[np.float64], polygon: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Points (N, 2) inside a convex polygon (M, 2) given counter-clockwise or clockwise."""
+def _convex_row_spans(polygon: NDArray[np.float64], ys: NDArray[np.float64]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per pixel row ``y``, the range ``[lo, hi]`` of x inside a convex polygon (M, 2) given
+    clockwise or counter-clockwise (boundary included; ``lo > hi`` where the row misses it)."""
     a = polygon
     b = np.roll(polygon, -1, axis=0)
-    cross = (b[None, :, 0] - a[None, :, 0]) * (points_uv[:, None, 1] - a[None, :, 1]) \
-        - (b[None, :, 1] - a[None, :, 1]) * (points_uv[:, None, 0] - a[None, :, 0])
-    return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    area = float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+    s = 1.0 if area >= 0 else -1.0
+    # inside: s * ((bx - ax)(y - ay) - (by - ay)(x - ax)) >= 0, i.e. A x + B(y) >= 0
+    A = -s * (b[:, 1] - a[:, 1])
+    B = s * ((b[:, 0] - a[:, 0]) * (ys[:, None] - a[:, 1]) + (b[:, 1] - a[:, 1]) * a[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -B / A
+    lo = np.max(np.where(A > 0, bound, -np.inf), axis=1)
+    hi = np.min(np.where(A < 0, bound, np.inf), axis=1)
+    flat_out = np.any((A == 0) & (B < 0), axis=1)  # a horizontal edge the row lies outside of
+    lo[flat_out] = np.inf
+    return lo, hi
 
 
 def plant_workspace(box_m: NDArray[np.float64], camera_centres_m: NDArray[np.float64], margin_m: float
@@ -252,25 +263,33 @@ def spatial_prior(mask: NDArray[np.bool_], image: NDArray[np.uint8] | None, outl
     """
     from scipy import ndimage
 
-    if not mask.any():
+    mask = np.asarray(mask, dtype=bool)
+    rows = np.flatnonzero(mask.any(axis=1))
+    if len(rows) == 0:
         return mask, 0
-    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+    cols = np.flatnonzero(mask.any(axis=0))
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1  # components only live here
+    crop = mask[y0:y1, x0:x1]
+    labels, n = ndimage.label(crop, structure=np.ones((3, 3), dtype=bool))
     if n == 0:
         return mask, 0
     keep = np.ones(n + 1, dtype=bool)
     keep[0] = False
-    ys, xs = np.nonzero(labels)
-    lab = labels[ys, xs]
     if outline is not None:
-        inside = _inside_convex(np.stack([xs, ys], axis=1).astype(float), outline)
+        lo, hi = _convex_row_spans(np.asarray(outline, dtype=float), np.arange(y0, y1, dtype=float))
+        xs = np.arange(x0, x1, dtype=float)
+        inside = (xs[None, :] >= lo[:, None]) & (xs[None, :] <= hi[:, None])
         hit = np.zeros(n + 1, dtype=bool)
-        hit[lab[inside]] = True
+        hit[labels[inside & crop]] = True
         keep &= hit
     if image is not None:
+        lab = labels[crop]
+        sub = np.asarray(image)[y0:y1, x0:x1]
         cnt = np.bincount(lab, minlength=n + 1).astype(float)
-        red = np.bincount(lab, weights=image[ys, xs, 0].astype(float), minlength=n + 1)
-        green = np.bincount(lab, weights=image[ys, xs, 1].astype(float), minlength=n + 1)
+        red = np.bincount(lab, weights=sub[..., 0][crop].astype(float), minlength=n + 1)
+        green = np.bincount(lab, weights=sub[..., 1][crop].astype(float), minlength=n + 1)
         floor = (cnt > 0) & (red > max_red_green * np.maximum(green, 1e-9))
         keep &= ~floor
-    out = keep[labels]
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = keep[labels]
     return out, int(mask.sum() - out.sum())

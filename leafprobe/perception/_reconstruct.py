@@ -397,6 +397,36 @@ def _carve_cloud(scan: Scan, stack_all: NDArray[np.uint8], cams: list[CameraPose
     return bbox, source, result, occ, points, normals, min_views, n_used, stack_all, removed
 
 
+def _quick_fit(stack_all: NDArray[np.uint8], cams: list[CameraPose], intr: CameraIntrinsics,
+               excluded: NDArray[np.bool_], params: ReconstructParams) -> float:
+    """Fit score of a coarse hull (voxels of twice ``params.voxel_mm``, at least 2 mm, on masks
+    OR-pooled to half size; no mask prior): whether robot poses need self-calibration, without a
+    full-resolution carve. 0 when the masks do not intersect."""
+    from leafprobe.perception._selfcal import pool_masks, pooled_intrinsics
+
+    used = np.flatnonzero(~excluded)
+    masks = pool_masks(stack_all[used], 2)
+    K = pooled_intrinsics(intr, 2)
+    P = [cams[i] for i in used]
+    voxel_m = max(2.0 * params.voxel_mm, 2.0) / 1000.0
+    min_views = params.min_views if params.min_views is not None else max(1, math.ceil(params.min_views_fraction * len(used)))
+    min_views = min(min_views, len(used))
+    max_bytes = int(params.max_memory_gb * 1e9)
+    try:
+        bbox = auto_bbox(masks, P, K, voxel_m=max(params.auto_bbox_voxel_mm / 1000.0, voxel_m), min_views=min_views,
+                         tolerance=params.tolerance, margin_m=params.bbox_margin_mm / 1000.0,
+                         min_component_m3=params.min_component_mm3 * 1e-9, max_bytes=max_bytes)
+    except InputDataError:
+        return 0.0
+    res = carve(masks, P, K, bbox_m=bbox, voxel_m=voxel_m, min_views=min_views, tolerance=params.tolerance,
+                max_bytes=max_bytes)
+    occ = remove_small_components(res.occupancy, max(1, int(math.ceil(params.min_component_mm3 * 1e-9 / voxel_m ** 3))))
+    if not occ.any():
+        return 0.0
+    points, _ = surface_points(occ, res.origin_m, res.voxel_m)
+    return fit_score(points, voxel_m, masks, P, K).score
+
+
 def _fit_of(cloud, stack_all: NDArray[np.uint8], cams: list[CameraPose], cam_intr: CameraIntrinsics) -> FitScore:
     """Fit score of a carved cloud against every view (zero when there is no cloud)."""
     if not cloud:
@@ -558,23 +588,35 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     t0 = lap("cameras", t0)
 
     all_stack = np.stack(masks).astype(np.uint8)
-    cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, romi_box=romi_box,
-                         quiet=poses == "robot", images=images)  # bad robot poses are what self-calibration is for
-    fit = _fit_of(cloud, all_stack, cams, cam_intr)
+    calibrate = poses == "robot" and params.self_calibrate != "never"
+    quick = 0.0
+    if calibrate:  # a coarse hull decides, so that poses that need self-calibration are carved once
+        quick = _quick_fit(all_stack, cams, cam_intr, excluded, params)
+        calibrate = quick < params.fit_good or params.self_calibrate == "always"
+    cloud = fit = None
+    if not calibrate:
+        cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, romi_box=romi_box,
+                             quiet=poses == "robot", images=images)  # bad robot poses are what self-calibration is for
+        fit = _fit_of(cloud, all_stack, cams, cam_intr)
     t0 = lap("carve", t0)
-    if poses == "robot" and fit.score < params.fit_good and params.self_calibrate != "never" \
-            or poses == "robot" and params.self_calibrate == "always":
+    if calibrate:
         from leafprobe.perception._selfcal import self_calibrate
 
-        logger.info("robot poses fit score %.3f < %.2f: self-calibrating from the silhouettes", fit.score,
+        logger.info("robot poses fit score %.3f (coarse hull) < %.2f: self-calibrating from the silhouettes", quick,
                     params.fit_good)
         selfcal = self_calibrate(all_stack, approx, kin, intr, region_m=_search_region(robot),
-                                 full_width=full_size[0], fit_intrinsics=params.self_calibrate_intrinsics)
+                                 full_width=full_size[0], fit_intrinsics=params.self_calibrate_intrinsics,
+                                 prior_margin_m=params.prior_margin_mm / 1000.0 if params.mask_prior else None)
         sc_cloud = _carve_cloud(scan, all_stack, selfcal.poses, selfcal.intrinsics, excluded, params, quiet=True,
                                 images=images)
         sc_fit = _fit_of(sc_cloud, all_stack, selfcal.poses, selfcal.intrinsics) if sc_cloud else None
-        if sc_fit is not None and (sc_fit.score >= fit.score or not cloud):
+        if sc_fit is None or sc_fit.score < quick:  # not clearly better: compare with the robot poses carved
+            cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, quiet=True, images=images)
+            fit = _fit_of(cloud, all_stack, cams, cam_intr)
+        if sc_fit is not None and (fit is None or sc_fit.score >= fit.score or not cloud):
             cams, cam_intr, cloud, fit = selfcal.poses, selfcal.intrinsics, sc_cloud, sc_fit
+        else:
+            selfcal = None
         t0 = lap("self_calibration", t0)
     if poses == "robot" and (not cloud or fit.score < params.fit_min) and params.colmap_fallback:
         fallback = {"reason": f"fit score {fit.score:.3f} below reconstruct.fit_min = {params.fit_min}",

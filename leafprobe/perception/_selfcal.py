@@ -36,6 +36,7 @@ from leafprobe.geometry import CameraIntrinsics, CameraPose, HeadKinematics, wra
 from leafprobe.perception._calibrate import _model_poses
 from leafprobe.perception._carve import _project, _pyramid_for, _view_order, carve_packed, grid_shape
 from leafprobe.perception._fit import _span, view_coverage
+from leafprobe.perception._masks import box_outline, plant_workspace, spatial_prior
 
 logger = logging.getLogger(__name__)
 
@@ -177,6 +178,18 @@ class _Rig:
 
 
 # ------------------------------------------------------------------------------ scoring
+def _workspace_prior(masks: NDArray[np.uint8], box_m: NDArray, R: NDArray, C: NDArray, intr: CameraIntrinsics,
+                     margin_m: float) -> NDArray[np.uint8]:
+    """Masks without the components outside the projection of ``box_m`` grown by ``margin_m``."""
+    work = plant_workspace(box_m, C, margin_m)
+    out = masks.copy()
+    for v in range(len(masks)):
+        outline = box_outline(work, CameraPose(R[v], -R[v] @ C[v]), intr)
+        if outline is not None:
+            out[v] = spatial_prior(masks[v] != 0, None, outline)[0]
+    return out
+
+
 def _centres(res) -> NDArray[np.float64]:
     return res.origin_m + np.argwhere(res.occupancy) * res.voxel_m
 
@@ -339,6 +352,48 @@ def _best_shift(proj: NDArray[np.uint8], mask: NDArray[np.uint8], max_shift: int
     return float(fdu), float(fdv), 2.0 * (peak - float(zero)) / max(total, 1.0)
 
 
+def _best_rotation(proj: NDArray[np.uint8], mask: NDArray[np.uint8], max_shift: int, cx: float, cy: float,
+                   rolls_rad: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """Image shift (du, dv) and in-plane roll (radians, the sense of a camera rotation about its +z
+    axis, about the principal point ``(cx, cy)``) that best lay ``proj`` (the hull of the other
+    views) inside ``mask``: the best shift (:func:`_best_shift`), then per candidate roll the best
+    shift within 2 pixels of it; the roll whose moved projection has the largest share of its
+    pixels inside the mask wins, refined by a parabola. Also returns the gain of that share over
+    the unmoved projection's."""
+    rows = np.flatnonzero(proj.any(axis=1))
+    if len(rows) == 0 or not mask.any():
+        return 0.0, 0.0, 0.0, 0.0
+    cols = np.flatnonzero(proj.any(axis=0))
+    H, W = mask.shape
+    y0, y1 = max(0, rows[0] - max_shift - 8), min(H, rows[-1] + max_shift + 9)
+    x0, x1 = max(0, cols[0] - max_shift - 8), min(W, cols[-1] + max_shift + 9)
+    pc, mc = proj[y0:y1, x0:x1], mask[y0:y1, x0:x1]
+    du0, dv0, _ = _best_shift(pc, mc, max_shift)
+    ys, xs = np.nonzero(pc)
+    n = float(len(ys))
+    base = float(_overlaps(ys.astype(np.int64), xs.astype(np.int64), mc, 0, 0, 0)[0, 0]) / n
+    px, py = xs - (cx - x0), ys - (cy - y0)  # about the principal point
+    c0, r0 = int(round(du0)), int(round(dv0))
+    fits, shares = [], []
+    for a in rolls_rad:
+        c, s = math.cos(float(a)), math.sin(float(a))
+        u = np.rint(c * px - s * py + (cx - x0)).astype(np.int64)
+        v = np.rint(s * px + c * py + (cy - y0)).astype(np.int64)
+        win = _overlaps(v, u, mc, c0, r0, 2)
+        j, i = np.unravel_index(int(np.argmax(win)), win.shape)
+        fits.append((du0 if a == 0.0 else float(c0 + i - 2), dv0 if a == 0.0 else float(r0 + j - 2), float(a)))
+        shares.append(float(win[j, i]) / n)
+    shares = np.array(shares)
+    k = int(np.argmax(shares))
+    du, dv, roll = fits[k]
+    if 0 < k < len(fits) - 1:
+        den = shares[k - 1] - 2 * shares[k] + shares[k + 1]
+        if den < 0:
+            step = float(rolls_rad[1] - rolls_rad[0])
+            roll += step * float(np.clip(0.5 * (shares[k - 1] - shares[k + 1]) / den, -0.5, 0.5))
+    return du, dv, roll, float(shares[k] - base)
+
+
 # ------------------------------------------------------------------------------ runner
 def self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: HeadKinematics,
                    intrinsics: CameraIntrinsics, **kwargs) -> SelfCalibration:
@@ -359,8 +414,9 @@ def self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: HeadK
 def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: HeadKinematics,
                    intrinsics: CameraIntrinsics, *, region_m: NDArray, full_width: int,
                    fit_intrinsics: bool = False, global_voxel_m: float = 0.004, global_scale: float = 0.25,
-                   view_voxel_m: float = 0.002, view_scale: float = 0.5, rounds: int = 3,
-                   max_evaluations: int = 100, max_view_shift_deg: float = 2.5,
+                   view_voxel_m: float = 0.002, view_scale: float = 0.5, rounds: int = 3, coarse_rounds: int = 0,
+                   max_evaluations: int = 100, max_view_shift_deg: float = 2.5, max_view_roll_deg: float = 1.0,
+                   prior_margin_m: float | None = 0.02,
                    progress: Callable[[int, int], None] | None = None) -> SelfCalibration:
     """Refine the head kinematics, then per-view rotations, so the hull explains every mask.
 
@@ -385,11 +441,21 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     view_voxel_m, view_scale : float
         The same for step 2.
     rounds : int
-        Rounds of per-view corrections (0 = none).
+        Rounds of per-view corrections at ``view_voxel_m`` (0 = none).
+    coarse_rounds : int
+        Rounds of per-view corrections before those, at ``global_voxel_m`` on the grown pooled
+        masks of step 1 (0 = none).
     max_evaluations : int
         Nelder-Mead budget of step 1 (hull carves).
     max_view_shift_deg : float
-        Largest per-view correction searched, degrees.
+        Largest per-view correction of the viewing direction searched (the two tilts), degrees.
+    max_view_roll_deg : float
+        Largest per-view in-plane roll searched in the first round, degrees (both ranges halve
+        each round of a level, down to 0.25 and 0.5 degrees).
+    prior_margin_m : float or None
+        Spatial mask prior (:func:`leafprobe.perception._masks.spatial_prior`'s workspace rule):
+        once the grid has found the plant, mask components outside the projection of its box
+        grown by this margin (metres) are dropped; None = off.
     progress : callable, optional
         ``progress(done, total)``.
 
@@ -410,7 +476,7 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     p = np.asarray(approximate_poses, dtype=float)
     rig = _Rig(kinematics, p[:, :3] / 1000.0, np.radians(p[:, 3]), np.radians(p[:, 4]))
     x0 = rig.vector(kinematics)
-    total_steps = 4 + max(0, rounds)
+    total_steps = 4 + max(0, rounds) + max(0, coarse_rounds)
     step = [0]
 
     def tick():
@@ -481,6 +547,10 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     x_grid, _ = full(grid[0][1])
     grown = _hull_box(_pack(*rig.poses(x_grid), Kq), Mc, box, global_voxel_m, min_views, max(2, V // 10), 0.04)
     box = box if grown is None else grown
+    if prior_margin_m is not None and grown is not None:  # the spatial mask prior, in the box found
+        Mq = _workspace_prior(Mq, box, *rig.poses(x_grid), Kq, prior_margin_m)
+        Mc = ndimage.maximum_filter(Mq, size=(1, 2 * grow + 1, 2 * grow + 1)) if grow else Mq
+        n_px = np.count_nonzero(Mq.reshape(V, -1), axis=1)
     carver = _Carver(Mq, box, global_voxel_m, min_views, 2, cams0)  # sharper: the masks themselves
     score_start = score(z0, carver)
     best = (objective(grid[0][1]), grid[0][1])
@@ -499,6 +569,8 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     # the fixed tilt and the roll barely change a coarse hull: refine all at the per-view resolution
     kh = max(1, int(round(W / (view_scale * full_width))))
     Mh = pool_masks(m_in, kh)
+    if prior_margin_m is not None and grown is not None:
+        Mh = _workspace_prior(Mh, box, *rig.poses(x_grid), pooled_intrinsics(intrinsics, kh), prior_margin_m)
     Kh0 = pooled_intrinsics(intrinsics, kh)
     x_c, f_c = full(z_best)
     cams_h = _pack(*rig.poses(x_c), with_focal(Kh0, f_c))
@@ -508,6 +580,12 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     carver_h = _Carver(Mh, box_h, view_voxel_m, min_views, 2, cams_h)
     fine = (Kh0, Mh, np.count_nonzero(Mh.reshape(V, -1), axis=1))
     z_c = z_best.copy()
+    # the coarse objective can prefer a wrong tilt for a thin plant (a fat 4 mm hull): start the
+    # fine refinement from the rig as given when it scores better at the fine level
+    if np.any(z_c != z0) and score(z0, carver_h, fine) > score(z_c, carver_h, fine):
+        logger.debug("self-calibration: the coarse optimum scores worse than the start at %g mm; refining "
+                     "from the start", view_voxel_m * 1000)
+        z_c = z0.copy()
     sol2 = minimize(lambda z: -score(z, carver_h, fine), z_c, method="Nelder-Mead",
                     options={"initial_simplex": np.array([z_c] + [z_c + 0.5 * np.eye(nz)[i] for i in range(nz)]),
                              "maxfev": max(10, max_evaluations // 4), "xatol": 0.05, "fatol": 2e-4})
@@ -520,29 +598,22 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     logger.info("self-calibration kinematics: score %.3f -> %.3f at %g mm, %.3f at %g mm, in %d carves (%.1f s)",
                 score_start, score_global, global_voxel_m * 1000, -sol2.fun, view_voxel_m * 1000, evals[0], t_global)
 
-    # ---- step 2: per-view rotations at view_voxel_m on half-resolution masks
+    # ---- step 2: per-view rotations, coarse (global_voxel_m on the grown pooled masks: a thin
+    # plant's hull exists even when views are off by degrees) then fine (view_voxel_m, half size)
     R, C = rig.poses(x_best)
     corr = np.zeros((V, 3))
     Kh = pooled_intrinsics(intr, kh)
     tol_ref = max(2, V // 12)
-    max_shift = max(2, int(math.ceil(math.radians(max_view_shift_deg) * max(Kh.fx, Kh.fy))))
     score_final = score_global
-    for _ in range(max(0, rounds)):
-        Rc = _rotvec_matrices(corr) @ R
-        cams_h = _pack(Rc, C, Kh)
-        res = carver_h.carve(cams_h, tolerance=tol_ref + 1)
-        pts = _centres(res)
-        if len(pts) == 0:
-            break
-        bad = _bad_counts(pts, cams_h, Mh, tol_ref + 2)
-        step_w = np.zeros((V, 3))
-        for v in range(V):
-            proj = _render_loo(pts, bad, tol_ref, cams_h[v], Mh[v], 0.5 * view_voxel_m)
-            du, dv, gain = _best_shift(proj, Mh[v], max_shift)
-            if gain > 0.0:
-                step_w[v] = (-dv / Kh.fy, du / Kh.fx, 0.0)
-        # compose in the camera frame: R' = exp(step) exp(corr) R
-        corr = (_rotvec_from(_rotvec_matrices(step_w) @ _rotvec_matrices(corr)))
+    coarse_carver = _Carver(Mc, box_h, global_voxel_m, min_views, 2, cams_h)
+    schedule = [(r, coarse_carver, Mc, with_focal(Kq, f_best), global_voxel_m) for r in range(max(0, coarse_rounds))] \
+        + [(r, carver_h, Mh, Kh, view_voxel_m) for r in range(max(0, rounds))]
+    for r, crv, M, K, vox in schedule:
+        # search ranges halve each round of a level (the roll down to 0.25 deg, the tilts to 0.5 deg)
+        rolls = np.radians(np.linspace(-1.0, 1.0, 5) * max(max_view_roll_deg / 2 ** r, 0.25))
+        shift_deg = max(max_view_shift_deg / 2 ** r, 0.5)
+        max_shift = max(2, int(math.ceil(math.radians(shift_deg) * max(K.fx, K.fy))))
+        corr = _view_round(crv, M, K, R, C, corr, tol_ref, max_shift, rolls, 0.5 * vox)
         tick()
     Rc = _rotvec_matrices(corr) @ R
     cams_h = _pack(Rc, C, Kh)
@@ -557,6 +628,26 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
     logger.info("self-calibration per-view: score %.3f at %g mm (%.1f s)", score_final, view_voxel_m * 1000,
                 seconds["views"])
     return SelfCalibration(kin, intr, poses, corr, score_start, score_global, score_final, evals[0], seconds)
+
+
+def _view_round(carver: _Carver, masks: NDArray[np.uint8], K: CameraIntrinsics, R: NDArray, C: NDArray,
+                corr: NDArray, tol_ref: int, max_shift: int, rolls: NDArray, half_m: float) -> NDArray:
+    """One round of per-view corrections: each view's rotation vector (camera frame, radians)
+    composed with the rotation that best lays the leave-one-out hull inside its mask."""
+    V = len(masks)
+    cams = _pack(_rotvec_matrices(corr) @ R, C, K)
+    pts = _centres(carver.carve(cams, tolerance=tol_ref + 1))
+    if len(pts) == 0:
+        return corr
+    bad = _bad_counts(pts, cams, masks, tol_ref + 2)
+    step_w = np.zeros((V, 3))
+    for v in range(V):
+        proj = _render_loo(pts, bad, tol_ref, cams[v], masks[v], half_m)
+        du, dv, roll, gain = _best_rotation(proj, masks[v], max_shift, K.cx, K.cy, rolls)
+        if gain > 0.0:
+            step_w[v] = (-dv / K.fy, du / K.fx, roll)
+    # compose in the camera frame: R' = exp(step) exp(corr) R
+    return _rotvec_from(_rotvec_matrices(step_w) @ _rotvec_matrices(corr))
 
 
 def _rotvec_from(Rm: NDArray) -> NDArray:

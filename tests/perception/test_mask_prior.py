@@ -98,3 +98,24 @@ def test_prior_on_real_views(shared_data, tmp_path):
         largest = labels == (np.argmax(sizes) + 1)
         assert after[largest].all()
         assert after.sum() >= 0.95 * before.sum()
+
+
+def test_row_spans_match_a_point_test():
+    """The per-row spans of a convex polygon hold exactly the pixels a point-in-polygon test holds."""
+    from scipy.spatial import ConvexHull
+
+    from leafprobe.perception._masks import _convex_row_spans
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        poly = rng.uniform(-20, 120, size=(8, 2))
+        poly = poly[ConvexHull(poly).vertices]
+        if rng.random() < 0.5:
+            poly = poly[::-1]
+        ys, xs = np.mgrid[0:100, 0:100].astype(float)
+        a, b = poly, np.roll(poly, -1, axis=0)
+        cross = (b[:, 0] - a[:, 0]) * (ys.ravel()[:, None] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (xs.ravel()[:, None] - a[:, 0])
+        ref = (np.all(cross >= -1e-9, axis=1) | np.all(cross <= 1e-9, axis=1)).reshape(100, 100)
+        lo, hi = _convex_row_spans(poly, np.arange(100.0))
+        got = (xs >= lo[:, None] - 1e-9) & (xs <= hi[:, None] + 1e-9)
+        assert np.array_equal(got, ref)
