@@ -182,14 +182,14 @@ def run(args: list[str]) -> dict:
             ref_scan = open_scan(_copy(name, tmp, "reference"))
             with ref_scan.write_fileset(CAMERAS) as fs:
                 fs.write_raw(CAMERAS_NAME, (TESTDATA / CAMERAS_OF[name]).read_bytes(), "json")
-            ref_summary = reconstruct(ref_scan, params, poses="cameras")
+            ref_summary = reconstruct(ref_scan, params, poses="cameras").to_dict()
             ref = _cloud(ref_scan)
             entry: dict = {"rig": rig_source, "reference_points": len(ref),
                            "reference_fit_score": ref_summary["fit"]["score"]}
             for label, r in [("as_is", rig)] + ([] if opts.no_perturbed else [("perturbed", perturbed(rig))]):
                 scan = open_scan(_copy(name, tmp, label))
                 t0, c0 = time.perf_counter(), time.process_time()
-                s = reconstruct(scan, params, r, poses="robot")
+                s = reconstruct(scan, params, r, poses="robot").to_dict()
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 pts = _cloud(scan)
                 m1, m2, _ = compare(pts, ref)

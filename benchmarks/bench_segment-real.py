@@ -117,7 +117,7 @@ def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, m
         "target_in_mask_share_min": min(shares) if shares else None,
         "targets_in_mask_ge_90pct": sum(1 for s in shares if s >= 0.9), "targets": len(found),
         "flagged": summary["flagged"], "points": summary["points"], "reconstruct_s": t_rec,
-        "segment_s": summary["seconds"], "reconstruct_points": rec.get("points") if isinstance(rec, dict) else None,
+        "segment_s": summary["seconds"], "reconstruct_points": rec.points,
         "scan_path": str(dest),
     }
 

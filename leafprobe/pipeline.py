@@ -182,7 +182,7 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
             raise InputDataError(f"scan '{scan.id}' has no fileset '{missing[0]}'; run "
                                  f"`leafprobe run {scan_path} --from {before}` (or `leafprobe {before}`) first")
         if stage == "reconstruct":
-            summary = reconstruct(scan, config.reconstruct, config.rig, progress=progress)
+            summary = reconstruct(scan, config.reconstruct, config.rig, progress=progress).to_dict()
         elif stage == "segment":
             summary = segment(scan, config.segment, progress=progress)
         elif stage == "plan":

@@ -89,7 +89,7 @@ def sim_reconstructed_scan(tmp_path_factory, sim_scan) -> Path:
     (db / "romidb").touch()
     dst = db / sim_scan.name
     shutil.copytree(sim_scan, dst)
-    summary = reconstruct(open_scan(dst), ReconstructParams(voxel_mm=1.0))
+    summary = reconstruct(open_scan(dst), ReconstructParams(voxel_mm=1.0)).to_dict()
     (db.parent / f"{db.name}-summary.json").write_text(json.dumps(summary))
     return dst
 

@@ -9,7 +9,8 @@ Public API (implementations in private modules, one per step):
   (pycolmap) aligned onto the robot poses; ``_calibrate.py`` fits the rig's head kinematics to them.
 - :func:`carve`, :class:`CarveResult` (``_carve.py``): silhouette space carving.
 - :func:`surface_points` (``_pointcloud.py``): surface voxels with outward normals.
-- :func:`reconstruct` (``_reconstruct.py``): the ``leafprobe reconstruct`` stage runner.
+- :func:`reconstruct` (``_reconstruct.py``): the ``leafprobe reconstruct`` stage runner (read →
+  :func:`reconstruct_views` → write), returning a :class:`ReconstructSummary`.
 - :func:`segment`, :func:`segment_points`, :class:`SegmentResult` (``_segment.py``, with
   ``_features.py``, ``_leafstem.py``, ``_instances.py``, ``_targets.py``): leaves and targets.
 - :func:`evaluate`, :func:`match_leaves` (``_evaluate.py``): found leaves vs ground truth.
@@ -20,7 +21,7 @@ from leafprobe.perception._colmap import ColmapResult, colmap_cameras
 from leafprobe.perception._masks import excess_green, otsu_threshold, plant_mask
 from leafprobe.perception._pointcloud import surface_points
 from leafprobe.perception._poses import robot_cameras
-from leafprobe.perception._reconstruct import reconstruct
+from leafprobe.perception._reconstruct import ReconstructSummary, Reconstruction, reconstruct, reconstruct_views
 from leafprobe.perception._evaluate import evaluate, match_leaves
 from leafprobe.perception._segment import SegmentResult, segment, segment_points
 
@@ -35,6 +36,9 @@ __all__ = [
     "CarveResult",
     "surface_points",
     "reconstruct",
+    "reconstruct_views",
+    "ReconstructSummary",
+    "Reconstruction",
     "segment",
     "segment_points",
     "SegmentResult",

@@ -13,6 +13,7 @@ import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any, Callable, Literal
 
 import numpy as np
@@ -31,7 +32,7 @@ from leafprobe.store import CAMERAS, IMAGES, MASKS, POINTCLOUD, Scan, stage
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["reconstruct", "cameras_from_json", "load_images", "compute_masks", "scan_rig", "auto_bbox", "PLY_NAME", "VOXELS_NAME"]
+__all__ = ["reconstruct", "reconstruct_views", "ReconstructSummary", "Reconstruction", "cameras_from_json", "load_images", "compute_masks", "scan_rig", "auto_bbox", "PLY_NAME", "VOXELS_NAME"]
 
 #: File names inside the ``pointcloud`` fileset.
 PLY_NAME = "PointCloud"
@@ -331,15 +332,16 @@ def _romi_bounding_box(scan: Scan) -> NDArray[np.float64] | None:
     return box if box.shape == (3, 2) and np.all(np.isfinite(box)) and np.all(box[:, 1] > box[:, 0]) else None
 
 
-def _carve_cloud(scan: Scan, stack_all: NDArray[np.uint8], cams: list[CameraPose], cam_intr: CameraIntrinsics,
+def _carve_cloud(scan_id: str, stack_all: NDArray[np.uint8], cams: list[CameraPose], cam_intr: CameraIntrinsics,
                  excluded: NDArray[np.bool_], params: ReconstructParams, *, quiet: bool = False,
-                 romi_box: NDArray[np.float64] | None = None, images: list[NDArray[np.uint8]] | None = None):
+                 romi_box: NDArray[np.float64] | None = None, workspace_m: NDArray[np.float64] | None = None,
+                 images: list[NDArray[np.uint8]] | None = None):
     """Box, spatial mask prior, carve and surface points: ``(bbox, source, result, occupancy,
     points, normals, min_views, views_used, masks, removed_px)`` (``masks`` = the cleaned stack of
     all views); with ``quiet``, ``None`` instead of the no-plant error of an automatic box."""
     used = np.flatnonzero(~excluded)
     if len(used) < 2:
-        raise InputDataError(f"only {len(used)} usable camera(s) for scan '{scan.id}'; carving needs at least 2")
+        raise InputDataError(f"only {len(used)} usable camera(s) for scan '{scan_id}'; carving needs at least 2")
     stack = stack_all[used]
     used_poses = [cams[i] for i in used]
     n_used = len(used)
@@ -352,8 +354,8 @@ def _carve_cloud(scan: Scan, stack_all: NDArray[np.uint8], cams: list[CameraPose
         if params.bbox_m is not None:
             bbox = np.asarray(params.bbox_m, dtype=float)
             source = "config"
-        elif params.bbox == "workspace":
-            bbox = _workspace_bbox(scan)
+        elif params.bbox == "workspace" and workspace_m is not None:
+            bbox = workspace_m
             source = "workspace"
         elif romi_box is not None:
             bbox = romi_box
@@ -463,12 +465,398 @@ def romi_image_cameras(scan: Scan, ids: list[str]) -> tuple[list[CameraPose], Ca
     return poses, intr
 
 
+@dataclass(frozen=True)
+class ReconstructSummary:
+    """What :func:`reconstruct` did, in SI units (the CLI prints it, ``--json`` dumps :meth:`to_dict`).
+
+    Attributes
+    ----------
+    scan : str
+    points, voxels : int
+        Surface points written and occupied voxels.
+    voxel_m : float
+        Voxel edge, metres.
+    views, views_used : int
+        Images of the scan and views that carved (not excluded).
+    excluded : tuple of str
+        Image ids of the excluded views.
+    grid : tuple of int
+        Voxel grid shape (nx, ny, nz).
+    bbox_m : (3, 2) tuple
+        Carving box ``[[xmin, xmax], [ymin, ymax], [zmin, zmax]]``, metres, CNC frame.
+    bbox_source : str
+        ``auto``, ``config``, ``workspace`` or ``romi_bounding_box``.
+    min_views : int
+    poses : str
+        The pose source asked for (``robot``, ``colmap``, ``cameras``).
+    cameras_source : str
+        Where the cameras written came from (``robot``, ``robot_selfcal``, ``colmap``, ``romi_metadata``).
+    fit : dict
+        Fit score record without the per-view table (:meth:`FitScore.to_dict`).
+    mask_prior : dict
+        ``removed_px`` and the ``worst_views`` of the spatial mask prior.
+    self_calibration : dict or None
+        The refined rig (:meth:`SelfCalibration.summary`) when self-calibration was used.
+    fallback : dict or None
+        Why COLMAP ran, when it did.
+    seconds : dict
+        Seconds per step (``load``, ``masks``, ``cameras``, ``carve``, ``self_calibration``,
+        ``colmap_fallback``, ``pointcloud``, ``write``, ``total``).
+    ply, voxels_npz : str
+        Paths of the files written, relative to the scan.
+    """
+
+    scan: str
+    points: int
+    voxels: int
+    voxel_m: float
+    views: int
+    views_used: int
+    excluded: tuple[str, ...]
+    grid: tuple[int, int, int]
+    bbox_m: tuple[tuple[float, float], ...]
+    bbox_source: str
+    min_views: int
+    poses: str
+    cameras_source: str
+    fit: dict
+    mask_prior: dict
+    self_calibration: dict | None
+    fallback: dict | None
+    seconds: dict
+    ply: str
+    voxels_npz: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready record (the file units: mm for the voxel size and the box)."""
+        return {
+            "scan": self.scan, "points": self.points, "voxels": self.voxels, "voxel_mm": round(self.voxel_m * 1000, 6),
+            "views": self.views, "views_used": self.views_used, "excluded": list(self.excluded),
+            "grid": list(self.grid), "bbox_mm": np.round(np.asarray(self.bbox_m) * 1000, 2).tolist(),
+            "bbox_source": self.bbox_source, "min_views": self.min_views, "poses": self.poses,
+            "cameras_source": self.cameras_source, "fit": self.fit, "mask_prior": self.mask_prior,
+            "self_calibration": self.self_calibration, "fallback": self.fallback, "seconds": self.seconds,
+            "ply": self.ply, "voxels_npz": self.voxels_npz,
+        }
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """Arrays out of :func:`reconstruct_views` (SI units, CNC frame).
+
+    Attributes
+    ----------
+    masks : (V, H, W) uint8 ndarray
+        Plant masks of every view after the spatial prior (0/1).
+    cameras : list of CameraPose
+        World-to-camera, metres.
+    intrinsics : CameraIntrinsics
+        The camera at the size of the masks.
+    residuals_m : (V,) float64 ndarray
+        Distance of COLMAP's camera from the robot pose (NaN where unknown).
+    registered, excluded : (V,) bool ndarray
+    occupancy : (nx, ny, nz) bool ndarray
+    origin_m : (3,) float64 ndarray
+        Centre of voxel (0, 0, 0).
+    voxel_m : float
+    bbox_m : (3, 2) float64 ndarray
+    bbox_source : str
+    min_views, views_used : int
+    points_m, normals : (N, 3) float64 ndarray
+        Surface points (metres) and unit normals.
+    removed_px : (V,) int64 ndarray
+        Mask pixels the spatial prior removed per view.
+    fit : FitScore
+    cameras_source : str
+    self_calibration : SelfCalibration or None
+    fallback : dict or None
+    seconds : dict
+        Seconds of ``masks``, ``cameras``, ``carve`` and, when they ran, ``self_calibration``,
+        ``colmap_fallback``; and ``pointcloud``.
+    """
+
+    masks: NDArray[np.uint8]
+    cameras: list[CameraPose]
+    intrinsics: CameraIntrinsics
+    residuals_m: NDArray[np.float64]
+    registered: NDArray[np.bool_]
+    excluded: NDArray[np.bool_]
+    occupancy: NDArray[np.bool_]
+    origin_m: NDArray[np.float64]
+    voxel_m: float
+    bbox_m: NDArray[np.float64]
+    bbox_source: str
+    min_views: int
+    views_used: int
+    points_m: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    removed_px: NDArray[np.int64]
+    fit: FitScore
+    cameras_source: str
+    self_calibration: Any
+    fallback: dict | None
+    seconds: dict
+
+
+@dataclass(frozen=True)
+class _Inputs:
+    """What :func:`reconstruct` reads from a scan."""
+
+    ids: list[str]
+    images: list[NDArray[np.uint8]]
+    approximate_poses: NDArray[np.float64]
+    full_size: tuple[int, int]
+    intrinsics: CameraIntrinsics | None
+    kinematics: Any
+    given: tuple | None
+    given_source: str | None
+    romi_box: NDArray[np.float64] | None
+    workspace_m: NDArray[np.float64] | None
+
+
+class _Ticks:
+    """``progress(done, total)`` over the whole run."""
+
+    def __init__(self, total: int, progress: Callable[[int, int], None] | None) -> None:
+        self.done, self.total, self.progress = 0, total, progress
+
+    def __call__(self, *_: object) -> None:
+        self.done += 1
+        if self.progress:
+            self.progress(min(self.done, self.total), self.total)
+
+
+def _read_inputs(scan: Scan, params: ReconstructParams, rig_config: RigConfig | None, poses: str,
+                 tick: _Ticks) -> _Inputs:
+    """Images, approximate poses, the rig (intrinsics at the images' size) and the given cameras."""
+    from leafprobe.io import read_json
+
+    try:
+        intr_full, kin = scan_rig(scan, rig_config)
+    except ConfigError:
+        if poses != "cameras":
+            raise
+        intr_full, kin = None, None  # the stored cameras carry their own
+    workspace = _workspace_bbox(scan) if params.bbox == "workspace" and params.bbox_m is None else None
+    ids, images, approx, full_size = load_images(scan, scale=float(params.image_scale), progress=tick)
+    h, w = images[0].shape[:2]
+    intr = None
+    if intr_full is not None:
+        intr_full = _fit_intrinsics(intr_full, *full_size)
+        intr = intr_full if (w, h) == full_size else intr_full.scaled(w / full_size[0])
+    given, given_source, romi_box = None, None, None
+    if poses == "cameras" and CAMERAS in scan.list_filesets():
+        previous = read_json(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME))
+        given, given_source = cameras_from_json(previous, ids), previous.get("source", poses)
+    elif poses == "cameras":
+        cams, k = romi_image_cameras(scan, ids)
+        given, given_source = (cams, k, np.zeros(len(ids), dtype=bool), np.full(len(ids), np.nan)), "romi_metadata"
+        romi_box = _romi_bounding_box(scan)  # ROMI's exact cameras come with its exact box
+    return _Inputs(ids, images, approx, full_size, intr, kin, given, given_source, romi_box, workspace)
+
+
+def reconstruct_views(ids: list[str], images: list[NDArray[np.uint8]], approximate_poses: NDArray[np.float64],
+                      intrinsics: CameraIntrinsics | None, kinematics: Any, params: ReconstructParams, *,
+                      full_width: int, poses: str = "robot", given: tuple | None = None,
+                      given_source: str | None = None, romi_box: NDArray[np.float64] | None = None,
+                      workspace_m: NDArray[np.float64] | None = None, scan_id: str = "scan",
+                      tick: Callable[[], None] = lambda: None) -> Reconstruction:
+    """Masks, cameras, carved voxels and surface points of a scan's views (the core of :func:`reconstruct`).
+
+    Parameters
+    ----------
+    ids : list of str
+        Image ids (for messages).
+    images : list of (H, W, 3) uint8 ndarray
+    approximate_poses : (V, 5) float64 ndarray
+        ``[x mm, y mm, z mm, pan deg, tilt deg]`` per view (the ROMI file units).
+    intrinsics : CameraIntrinsics or None
+        The rig's camera at the images' size (None with ``given`` cameras only).
+    kinematics : HeadKinematics or None
+        The rig's head model.
+    params : ReconstructParams
+    full_width : int
+        Width of the full-size images (mask pixel sizes refer to it).
+    poses : {"robot", "colmap", "cameras"}
+    given : tuple, optional
+        ``(poses, intrinsics, excluded, residuals_m)`` of existing cameras (``poses="cameras"``).
+    given_source : str, optional
+        Their source, written as ``cameras_source``.
+    romi_box, workspace_m : (3, 2) ndarray, optional
+        ROMI's bounding box of the scan and the images' workspace, metres.
+    scan_id : str
+        For messages.
+    tick : callable
+        Called once per image masked and once per step.
+
+    Returns
+    -------
+    Reconstruction
+
+    Raises
+    ------
+    InputDataError
+        Missing poses, views without plant pixels, a box that contains no plant.
+    """
+    seconds: dict[str, float] = {}
+    t0 = [time.perf_counter()]
+
+    def lap(name: str) -> None:
+        t1 = time.perf_counter()
+        seconds[name] = round(t1 - t0[0], 4)
+        t0[0] = t1
+
+    approx = np.asarray(approximate_poses, dtype=float)
+    missing = [ids[i] for i in np.flatnonzero(~np.all(np.isfinite(approx), axis=1))]
+    if missing:
+        raise InputDataError(
+            f"{len(missing)} image(s) of scan '{scan_id}' have no approximate_pose [x, y, z, pan, tilt] "
+            f"(first: '{missing[0]}'); the robot poses are needed for carving and for aligning COLMAP"
+        )
+    h, w = images[0].shape[:2]
+    masks = compute_masks(images, params, scale=w / full_width, progress=lambda d, t: tick())
+    counts = np.array([int(m.sum()) for m in masks])
+    min_px = max(1, int(round(params.min_mask_px * (w / full_width) ** 2)))
+    empty = [ids[i] for i in np.flatnonzero(counts < min_px)]
+    if empty:
+        raise InputDataError(
+            f"{len(empty)} of {len(ids)} view(s) of scan '{scan_id}' show no plant (fewer than {min_px} "
+            f"Excess-Green pixels; first: '{empty[0]}'); check that the plant is in view, or lower "
+            f"reconstruct.exg_threshold ({params.exg_threshold}) / dark_floor ({params.dark_floor}), "
+            "or use threshold_mode = \"otsu\""
+        )
+    lap("masks")
+
+    intr = intrinsics
+    robot = robot_cameras(approx, kinematics) if kinematics is not None else None
+    residuals = np.full(len(ids), np.nan)
+    registered = np.ones(len(ids), dtype=bool)
+    excluded = np.zeros(len(ids), dtype=bool)
+    cam_intr: CameraIntrinsics = intr
+    selfcal = None
+    fallback = None
+    if given is not None:
+        cams, cam_intr, excluded, residuals = given
+        registered = ~excluded
+        cam_intr = _fit_intrinsics(cam_intr, w, h)
+    elif poses == "colmap":
+        cams, cam_intr, residuals, registered, excluded = _run_colmap(images, ids, robot, intr, params, w, h)
+    else:
+        cams = robot
+    tick()
+    lap("cameras")
+
+    all_stack = np.stack(masks).astype(np.uint8)
+    carve_kw = dict(romi_box=romi_box, workspace_m=workspace_m, images=images)
+    calibrate = poses == "robot" and params.self_calibrate != "never"
+    quick = 0.0
+    if calibrate:  # a coarse hull decides, so that poses that need self-calibration are carved once
+        quick = _quick_fit(all_stack, cams, cam_intr, excluded, params)
+        calibrate = quick < params.fit_good or params.self_calibrate == "always"
+    cloud = fit = None
+    if not calibrate:
+        cloud = _carve_cloud(scan_id, all_stack, cams, cam_intr, excluded, params,
+                             quiet=poses == "robot", **carve_kw)  # bad robot poses are what self-calibration is for
+        fit = _fit_of(cloud, all_stack, cams, cam_intr)
+    lap("carve")
+    if calibrate:
+        from leafprobe.perception._selfcal import self_calibrate
+
+        logger.info("robot poses fit score %.3f (coarse hull) < %.2f: self-calibrating from the silhouettes", quick,
+                    params.fit_good)
+        selfcal = self_calibrate(all_stack, approx, kinematics, intr, region_m=_search_region(robot),
+                                 full_width=full_width, fit_intrinsics=params.self_calibrate_intrinsics,
+                                 prior_margin_m=params.prior_margin_mm / 1000.0 if params.mask_prior else None)
+        sc_cloud = _carve_cloud(scan_id, all_stack, selfcal.poses, selfcal.intrinsics, excluded, params, quiet=True,
+                                **carve_kw)
+        sc_fit = _fit_of(sc_cloud, all_stack, selfcal.poses, selfcal.intrinsics) if sc_cloud else None
+        if sc_fit is None or sc_fit.score < quick:  # not clearly better: compare with the robot poses carved
+            cloud = _carve_cloud(scan_id, all_stack, cams, cam_intr, excluded, params, quiet=True, **carve_kw)
+            fit = _fit_of(cloud, all_stack, cams, cam_intr)
+        if sc_fit is not None and (fit is None or sc_fit.score >= fit.score or not cloud):
+            cams, cam_intr, cloud, fit = selfcal.poses, selfcal.intrinsics, sc_cloud, sc_fit
+        else:
+            selfcal = None
+        lap("self_calibration")
+    if poses == "robot" and (not cloud or fit.score < params.fit_min) and params.colmap_fallback:
+        fallback = {"reason": f"fit score {fit.score:.3f} below reconstruct.fit_min = {params.fit_min}",
+                    "poses": "colmap", "robot_fit_score": round(fit.score, 4)}
+        logger.warning("robot poses do not fit the masks (fit score %.3f < %.2f); running COLMAP (minutes on "
+                       "2 cores; set reconstruct.colmap_fallback = false to skip)", fit.score, params.fit_min)
+        cams, cam_intr, residuals, registered, excluded = _run_colmap(images, ids, robot, intr, params, w, h)
+        cloud = _carve_cloud(scan_id, all_stack, cams, cam_intr, excluded, params, **carve_kw)
+        fit = _fit_of(cloud, all_stack, cams, cam_intr)
+        lap("colmap_fallback")
+    if not cloud:
+        cloud = _carve_cloud(scan_id, all_stack, cams, cam_intr, excluded, params, **carve_kw)  # raises
+    bbox, source, result, occ, points, normals, min_views, n_used, clean_stack, removed = cloud
+    for _ in range(3):
+        tick()
+    lap("pointcloud")
+    if given is not None:
+        cameras_source = given_source
+    else:
+        cameras_source = "colmap" if fallback else ("robot_selfcal" if selfcal is not None else poses)
+    return Reconstruction(clean_stack, cams, cam_intr, residuals, registered, excluded, occ, result.origin_m,
+                          result.voxel_m, bbox, source, min_views, n_used, points, normals, removed, fit,
+                          cameras_source, selfcal, fallback, seconds)
+
+
+def _write_outputs(scan: Scan, ids: list[str], params: ReconstructParams, rec: Reconstruction,
+                   poses: str) -> tuple[dict, dict]:
+    """Write masks, cameras and the point cloud in one commit; returns the fit and prior records."""
+    fit_record = rec.fit.to_dict(ids, scan_threshold=params.fit_min)
+    if fit_record["bad_views"]:
+        logger.warning("views that fit badly (silhouette score < %.2f): %s", fit_record["threshold_view"],
+                       ", ".join(fit_record["bad_views"]))
+    if rec.fit.score < params.fit_min:
+        logger.warning("the cameras of scan '%s' fit the masks badly (fit score %.3f < %.2f)", scan.id, rec.fit.score,
+                       params.fit_min)
+    removed = rec.removed_px
+    prior = {"removed_px": int(removed.sum()),
+             "worst_views": {ids[i]: int(removed[i]) for i in np.argsort(-removed)[:5] if removed[i] > 0}}
+    mask_md = {"method": "excess_green", **params.model_dump(mode="json", include={
+        "threshold_mode", "exg_threshold", "dark_floor", "min_blob_px", "max_hole_px", "dilation_px", "image_scale",
+        "mask_prior", "prior_margin_mm", "prior_max_red_green"}), "prior_removed_px": prior["removed_px"]}
+    cam_records = {
+        fid: _camera_record(rec.cameras[i], rec.intrinsics, residual_m=rec.residuals_m[i],
+                            registered=rec.registered[i], excluded=rec.excluded[i])
+        for i, fid in enumerate(ids)
+    }
+    h, w = rec.masks.shape[1:]
+    cameras_json = {"source": rec.cameras_source, "units": {"tvec": "mm", "rotmat": "world-to-camera"},
+                    "image_size": [w, h], "fit": fit_record, "images": cam_records}
+    if rec.self_calibration is not None:
+        cameras_json["self_calibration"] = rec.self_calibration.summary()
+    fit_short = {k: v for k, v in fit_record.items() if k != "views"}
+    grid_md = {"voxel_mm": params.voxel_mm, "origin_mm": (rec.origin_m * 1000).tolist(),
+               "shape": list(rec.occupancy.shape), "bbox_mm": (rec.bbox_m * 1000).tolist(),
+               "bbox_source": rec.bbox_source, "min_views": rec.min_views, "tolerance": params.tolerance,
+               "views_used": rec.views_used, "poses": poses, "points": len(rec.points_m), "units": "mm"}
+    npz = io.BytesIO()
+    np.savez_compressed(npz, occupancy=rec.occupancy, origin_m=rec.origin_m, voxel_m=np.float64(rec.voxel_m))
+    ply = encode_point_cloud(rec.points_m, rec.normals)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pngs = list(pool.map(_mask_png, [m != 0 for m in rec.masks]))
+    # one commit: masks, cameras and pointcloud change together or not at all
+    with scan.write_filesets({MASKS: mask_md, CAMERAS: {"source": rec.cameras_source, "fit": fit_short},
+                              POINTCLOUD: grid_md}) as fs:
+        for fid, data in zip(ids, pngs):
+            fs[MASKS].write_raw(fid, data, "png", metadata={"channel": "mask", "image_id": fid})
+        fs[CAMERAS].write_raw(CAMERAS_NAME, encode_json(cameras_json), "json")
+        fs[POINTCLOUD].write_raw(PLY_NAME, ply, "ply")
+        fs[POINTCLOUD].write_raw(VOXELS_NAME, npz.getvalue(), "npz")
+    return fit_short, prior
+
+
 @stage("reconstruct")
 def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | None = None, *,
                 poses: Literal["robot", "colmap", "cameras"] = "robot",
-                progress: Callable[[str, int, int], None] | Callable[[int, int], None] | None = None
-                ) -> dict:
+                progress: Callable[[int, int], None] | None = None) -> ReconstructSummary:
     """Reconstruct a scan: masks, cameras, carved voxels and the surface point cloud.
+
+    Read (images, rig, given cameras) → :func:`reconstruct_views` → write (filesets ``masks``,
+    ``cameras``, ``pointcloud``, in one commit: bad input leaves the scan unchanged).
 
     Parameters
     ----------
@@ -479,23 +867,17 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     rig_config : RigConfig, optional
         Camera intrinsics and head kinematics; default: the rig the scan recorded.
     poses : {"robot", "colmap", "cameras"}
-        Camera source: the robot kinematics (self-calibrated from the silhouettes when their fit
-        score is below ``params.fit_good``; COLMAP when it stays below ``params.fit_min``), COLMAP
-        structure from motion aligned to them, or the scan's existing ``cameras`` fileset (a
-        previous run's cameras, e.g. COLMAP's, reused), else the exact cameras ROMI stores in each
-        image's metadata (``camera``).
+        Camera source: the robot kinematics (self-calibrated from the silhouettes when a coarse
+        hull's fit score is below ``params.fit_good``; COLMAP when it stays below
+        ``params.fit_min``), COLMAP structure from motion aligned to them, or the scan's existing
+        ``cameras`` fileset (a previous run's cameras, e.g. COLMAP's, reused), else the exact
+        cameras ROMI stores in each image's metadata (``camera``).
     progress : callable, optional
         ``progress(done, total)`` over the whole run (images count one step each).
 
     Returns
     -------
-    summary : dict
-        ``points``, ``voxel_mm``, ``views``, ``views_used``, ``excluded``, ``grid`` (nx, ny, nz),
-        ``bbox_mm``, ``seconds`` per step (``load``, ``masks``, ``cameras``, ``carve`` (box, carve
-        and fit score), ``self_calibration`` and ``colmap_fallback`` when they ran, ``pointcloud``,
-        ``write``, ``total``), ``ply`` (path relative to the scan), ``poses``, ``cameras_source``
-        (``robot``, ``robot_selfcal``, ``colmap``, ...), ``fit`` (score, medians, bad views),
-        ``self_calibration`` (refined rig, or None) and ``fallback`` (why COLMAP ran, or None).
+    ReconstructSummary
 
     Raises
     ------
@@ -509,201 +891,25 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     """
     if poses not in ("robot", "colmap", "cameras"):
         raise ConfigError(f"unknown pose source {poses!r}; use 'robot', 'colmap' or 'cameras'")
-    previous = None
-    if poses == "cameras" and CAMERAS in scan.list_filesets():
-        from leafprobe.io import read_json
-
-        previous = read_json(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME))
     t_start = time.perf_counter()
-    seconds: dict[str, float] = {}
-    state = {"done": 0, "total": 1}
-
-    def tick(n: int = 1) -> None:
-        state["done"] += n
-        if progress:
-            progress(min(state["done"], state["total"]), state["total"])
-
-    def lap(name: str, t0: float) -> float:
-        t1 = time.perf_counter()
-        seconds[name] = round(t1 - t0, 4)
-        return t1
-
-    try:
-        intr_full, kin = scan_rig(scan, rig_config)
-    except ConfigError:
-        if poses != "cameras":
-            raise
-        intr_full, kin = None, None  # the stored cameras carry their own
-    scale = float(params.image_scale)
-    t0 = time.perf_counter()
     n_images = sum(1 for f in scan.get_fileset(IMAGES).get_files() if f.get_metadata("channel", "rgb") == "rgb")
-    state["total"] = 2 * n_images + 5
-    ids, images, approx, full_size = load_images(scan, scale=scale, progress=lambda d, t: tick())
-    t0 = lap("load", t0)
-    missing = [ids[i] for i in np.flatnonzero(~np.all(np.isfinite(approx), axis=1))]
-    if missing:
-        raise InputDataError(
-            f"{len(missing)} image(s) of scan '{scan.id}' have no approximate_pose [x, y, z, pan, tilt] "
-            f"(first: '{missing[0]}'); the robot poses are needed for carving and for aligning COLMAP"
-        )
-    h, w = images[0].shape[:2]
-    intr = None
-    if intr_full is not None:
-        intr_full = _fit_intrinsics(intr_full, *full_size)
-        intr = intr_full if (w, h) == full_size else intr_full.scaled(w / full_size[0])
-    masks = compute_masks(images, params, scale=w / full_size[0], progress=lambda d, t: tick())
-    counts = np.array([int(m.sum()) for m in masks])
-    min_px = max(1, int(round(params.min_mask_px * (w / full_size[0]) ** 2)))
-    empty = [ids[i] for i in np.flatnonzero(counts < min_px)]
-    if empty:
-        raise InputDataError(
-            f"{len(empty)} of {len(ids)} view(s) of scan '{scan.id}' show no plant (fewer than {min_px} "
-            f"Excess-Green pixels; first: '{empty[0]}'); check that the plant is in view, or lower "
-            f"reconstruct.exg_threshold ({params.exg_threshold}) / dark_floor ({params.dark_floor}), "
-            "or use threshold_mode = \"otsu\""
-        )
-    t0 = lap("masks", t0)
-
-    robot = robot_cameras(approx, kin) if kin is not None else None
-    residuals = np.full(len(ids), np.nan)
-    registered = np.ones(len(ids), dtype=bool)
-    excluded = np.zeros(len(ids), dtype=bool)
-    cam_intr: CameraIntrinsics = intr
-    selfcal = None
-    fallback = None
-    romi_box = None
-    if poses == "cameras":
-        if previous is not None:
-            cams, cam_intr, excluded, residuals = cameras_from_json(previous, ids)
-        else:
-            cams, cam_intr = romi_image_cameras(scan, ids)
-            romi_box = _romi_bounding_box(scan)  # ROMI's exact cameras come with its exact box
-        registered = ~excluded
-        cam_intr = _fit_intrinsics(cam_intr, w, h)
-    elif poses == "colmap":
-        cams, cam_intr, residuals, registered, excluded = _run_colmap(images, ids, robot, intr, params, w, h)
-    else:
-        cams = robot
+    tick = _Ticks(2 * n_images + 5, progress)
+    inp = _read_inputs(scan, params, rig_config, poses, tick)
+    t_load = time.perf_counter() - t_start
+    rec = reconstruct_views(inp.ids, inp.images, inp.approximate_poses, inp.intrinsics, inp.kinematics, params,
+                            full_width=inp.full_size[0], poses=poses, given=inp.given, given_source=inp.given_source,
+                            romi_box=inp.romi_box, workspace_m=inp.workspace_m, scan_id=scan.id, tick=tick)
+    t0 = time.perf_counter()
+    fit_short, prior = _write_outputs(scan, inp.ids, params, rec, poses)
     tick()
-    t0 = lap("cameras", t0)
-
-    all_stack = np.stack(masks).astype(np.uint8)
-    calibrate = poses == "robot" and params.self_calibrate != "never"
-    quick = 0.0
-    if calibrate:  # a coarse hull decides, so that poses that need self-calibration are carved once
-        quick = _quick_fit(all_stack, cams, cam_intr, excluded, params)
-        calibrate = quick < params.fit_good or params.self_calibrate == "always"
-    cloud = fit = None
-    if not calibrate:
-        cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, romi_box=romi_box,
-                             quiet=poses == "robot", images=images)  # bad robot poses are what self-calibration is for
-        fit = _fit_of(cloud, all_stack, cams, cam_intr)
-    t0 = lap("carve", t0)
-    if calibrate:
-        from leafprobe.perception._selfcal import self_calibrate
-
-        logger.info("robot poses fit score %.3f (coarse hull) < %.2f: self-calibrating from the silhouettes", quick,
-                    params.fit_good)
-        selfcal = self_calibrate(all_stack, approx, kin, intr, region_m=_search_region(robot),
-                                 full_width=full_size[0], fit_intrinsics=params.self_calibrate_intrinsics,
-                                 prior_margin_m=params.prior_margin_mm / 1000.0 if params.mask_prior else None)
-        sc_cloud = _carve_cloud(scan, all_stack, selfcal.poses, selfcal.intrinsics, excluded, params, quiet=True,
-                                images=images)
-        sc_fit = _fit_of(sc_cloud, all_stack, selfcal.poses, selfcal.intrinsics) if sc_cloud else None
-        if sc_fit is None or sc_fit.score < quick:  # not clearly better: compare with the robot poses carved
-            cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, quiet=True, images=images)
-            fit = _fit_of(cloud, all_stack, cams, cam_intr)
-        if sc_fit is not None and (fit is None or sc_fit.score >= fit.score or not cloud):
-            cams, cam_intr, cloud, fit = selfcal.poses, selfcal.intrinsics, sc_cloud, sc_fit
-        else:
-            selfcal = None
-        t0 = lap("self_calibration", t0)
-    if poses == "robot" and (not cloud or fit.score < params.fit_min) and params.colmap_fallback:
-        fallback = {"reason": f"fit score {fit.score:.3f} below reconstruct.fit_min = {params.fit_min}",
-                    "poses": "colmap", "robot_fit_score": round(fit.score, 4)}
-        logger.warning("robot poses do not fit the masks (fit score %.3f < %.2f); running COLMAP (minutes on "
-                       "2 cores; set reconstruct.colmap_fallback = false to skip)", fit.score, params.fit_min)
-        cams, cam_intr, residuals, registered, excluded = _run_colmap(images, ids, robot, intr, params, w, h)
-        cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, images=images)
-        fit = _fit_of(cloud, all_stack, cams, cam_intr)
-        t0 = lap("colmap_fallback", t0)
-    if not cloud:
-        cloud = _carve_cloud(scan, all_stack, cams, cam_intr, excluded, params, romi_box=romi_box,
-                             images=images)  # raises
-    bbox, source, result, occ, points, normals, min_views, n_used, clean_stack, removed = cloud
-    masks = [clean_stack[i] != 0 for i in range(len(clean_stack))]
-    prior = {"removed_px": int(removed.sum()),
-             "worst_views": {ids[i]: int(removed[i]) for i in np.argsort(-removed)[:5] if removed[i] > 0}}
-    tick()
-    tick()
-    tick()
-    t0 = lap("pointcloud", t0)
-    fit_record = fit.to_dict(ids, scan_threshold=params.fit_min)
-    if fit_record["bad_views"]:
-        logger.warning("views that fit badly (silhouette score < %.2f): %s", fit_record["threshold_view"],
-                       ", ".join(fit_record["bad_views"]))
-    if fit.score < params.fit_min:
-        logger.warning("the cameras of scan '%s' fit the masks badly (fit score %.3f < %.2f)", scan.id, fit.score,
-                       params.fit_min)
-
-    # ------------------------------------------------------------------ write (all computed)
-    mask_md = {"method": "excess_green", **params.model_dump(mode="json", include={
-        "threshold_mode", "exg_threshold", "dark_floor", "min_blob_px", "max_hole_px", "dilation_px", "image_scale",
-        "mask_prior", "prior_margin_mm", "prior_max_red_green"}), "prior_removed_px": prior["removed_px"]}
-    cam_records = {
-        fid: _camera_record(cams[i], cam_intr, residual_m=residuals[i], registered=registered[i],
-                            excluded=excluded[i])
-        for i, fid in enumerate(ids)
-    }
-    if previous:
-        source_poses = previous.get("source", poses)
-    elif poses == "cameras":
-        source_poses = "romi_metadata"
-    else:
-        source_poses = "colmap" if fallback else ("robot_selfcal" if selfcal is not None else poses)
-    cameras_json = {"source": source_poses, "units": {"tvec": "mm", "rotmat": "world-to-camera"},
-                    "image_size": [w, h], "fit": fit_record, "images": cam_records}
-    if selfcal is not None:
-        cameras_json["self_calibration"] = selfcal.summary()
-    fit_short = {k: v for k, v in fit_record.items() if k != "views"}
-    grid_md = {"voxel_mm": params.voxel_mm, "origin_mm": (result.origin_m * 1000).tolist(),
-               "shape": list(occ.shape), "bbox_mm": (bbox * 1000).tolist(), "bbox_source": source,
-               "min_views": min_views, "tolerance": params.tolerance, "views_used": n_used, "poses": poses,
-               "points": len(points), "units": "mm"}
-    npz = io.BytesIO()
-    np.savez_compressed(npz, occupancy=occ, origin_m=result.origin_m, voxel_m=np.float64(result.voxel_m))
-    ply = encode_point_cloud(points, normals)
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        pngs = list(pool.map(_mask_png, masks))
-    # one commit: masks, cameras and pointcloud change together or not at all
-    with scan.write_filesets({MASKS: mask_md, CAMERAS: {"source": source_poses, "fit": fit_short}, POINTCLOUD: grid_md}) as fs:
-        for fid, data in zip(ids, pngs):
-            fs[MASKS].write_raw(fid, data, "png", metadata={"channel": "mask", "image_id": fid})
-        fs[CAMERAS].write_raw(CAMERAS_NAME, encode_json(cameras_json), "json")
-        fs[POINTCLOUD].write_raw(PLY_NAME, ply, "ply")
-        fs[POINTCLOUD].write_raw(VOXELS_NAME, npz.getvalue(), "npz")
-    tick()
-    lap("write", t0)
-    seconds["total"] = round(time.perf_counter() - t_start, 4)
-    return {
-        "scan": scan.id,
-        "points": int(len(points)),
-        "voxels": int(occ.sum()),
-        "voxel_mm": params.voxel_mm,
-        "views": len(ids),
-        "views_used": n_used,
-        "excluded": [ids[i] for i in np.flatnonzero(excluded)],
-        "grid": list(occ.shape),
-        "bbox_mm": np.round(np.asarray(bbox) * 1000, 2).tolist(),
-        "bbox_source": source,
-        "min_views": min_views,
-        "poses": poses,
-        "cameras_source": source_poses,
-        "fit": fit_short,
-        "mask_prior": prior,
-        "self_calibration": selfcal.summary() if selfcal is not None else None,
-        "fallback": fallback,
-        "seconds": seconds,
-        "ply": f"{POINTCLOUD}/{PLY_NAME}.ply",
-        "voxels_npz": f"{POINTCLOUD}/{VOXELS_NAME}.npz",
-    }
+    seconds = {"load": round(t_load, 4), **rec.seconds, "write": round(time.perf_counter() - t0, 4),
+               "total": round(time.perf_counter() - t_start, 4)}
+    return ReconstructSummary(
+        scan=scan.id, points=int(len(rec.points_m)), voxels=int(rec.occupancy.sum()), voxel_m=params.voxel_mm / 1000.0,
+        views=len(inp.ids), views_used=rec.views_used,
+        excluded=tuple(inp.ids[i] for i in np.flatnonzero(rec.excluded)), grid=tuple(rec.occupancy.shape),
+        bbox_m=tuple(tuple(float(v) for v in row) for row in rec.bbox_m), bbox_source=rec.bbox_source,
+        min_views=rec.min_views, poses=poses, cameras_source=rec.cameras_source, fit=fit_short, mask_prior=prior,
+        self_calibration=rec.self_calibration.summary() if rec.self_calibration is not None else None,
+        fallback=rec.fallback, seconds=seconds, ply=f"{POINTCLOUD}/{PLY_NAME}.ply",
+        voxels_npz=f"{POINTCLOUD}/{VOXELS_NAME}.npz")

@@ -138,7 +138,7 @@ def test_real_scan_cloud_is_the_plant(shared_data, tmp_path, name, cameras, para
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (DATA / cameras).read_bytes(), "json")
     summary = reconstruct(scan, ReconstructParams(**params), poses="cameras")
-    assert summary["points"] > 3000 and summary["views_used"] >= 50
+    assert summary.points > 3000 and summary.views_used >= 50
 
     cloud = decode_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud").read_raw())["points"]
     _save_picture(cloud, ARTIFACTS / f"reconstruct_{name}.png", name)
@@ -149,7 +149,7 @@ def test_real_scan_cloud_is_the_plant(shared_data, tmp_path, name, cameras, para
     masks = [read_mask(masks_fs.get_file(ids[i])) for i in use]
     h, w = masks[0].shape
     intr = intr.scaled(w / intr.width) if intr.width != w else intr
-    frac, coverage = _consistency(cloud, [poses[i] for i in use], intr, masks, summary["voxel_mm"] / 1000)
+    frac, coverage = _consistency(cloud, [poses[i] for i in use], intr, masks, summary.voxel_m)
     assert np.mean(frac >= 0.9) >= 0.95
     assert np.median(coverage) >= 0.8, coverage.round(2)
     # the plant stands below the camera ring
@@ -204,7 +204,7 @@ def test_mini_scan_reconstructs(tmp_path):
     summary = reconstruct(scan, ReconstructParams(voxel_mm=2.0, dilation_px=0))
     pts = decode_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud").read_raw())["points"]
     r = np.linalg.norm(pts - MINI_CENTRE, axis=1)
-    assert summary["views_used"] == 12 and abs(np.median(r) - 0.03) < 0.003
+    assert summary.views_used == 12 and abs(np.median(r) - 0.03) < 0.003
 
 
 def _black(items):

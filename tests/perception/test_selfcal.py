@@ -55,13 +55,13 @@ def test_perturbed_twin_rig_is_recovered(tmp_path):
     true_rig = RigConfig.model_validate(scan.get_metadata("leafprobe")["rig"])
     params = ReconstructParams(colmap_fallback=False)
     summary = reconstruct(scan, params, _perturb(true_rig), poses="robot")
-    assert summary["cameras_source"] == "robot_selfcal"
-    sc = summary["self_calibration"]
+    assert summary.cameras_source == "robot_selfcal"
+    sc = summary.self_calibration
     k = true_rig.kinematics
     assert abs(sc["pan_zero_deg"] - k.pan_zero_deg) <= 0.5, sc
     assert abs(sc["tilt_zero_deg"] - k.tilt_zero_deg) <= 1.0, sc
     assert abs(sc["camera_roll_deg"] - k.camera_roll_deg) <= 1.0, sc
-    assert summary["fit"]["score"] >= 0.85 and summary["fit"]["fits"]
+    assert summary.fit["score"] >= 0.85 and summary.fit["fits"]
     d_cloud, d_gt = cloud_surface_distances(_cloud(scan), _gt_surface(scan))
     assert np.median(d_cloud) <= 1.5e-3 and np.median(d_gt) <= 1.5e-3, (np.median(d_cloud), np.median(d_gt))
 
@@ -96,13 +96,13 @@ def test_perturbed_real_rig_self_calibrates(shared_data, tmp_path):
     scan = open_scan(_copy_scan(shared_data / "chenopodium-20250729", tmp_path / "robot"))
     try:
         raw = reconstruct(scan, params.model_copy(update={"self_calibrate": "never"}), rig, poses="robot")
-        assert raw["fit"]["score"] < params.fit_min
+        assert raw.fit["score"] < params.fit_min
     except InputDataError as err:
         assert "no plant" in str(err)
     summary = reconstruct(scan, params, rig, poses="robot")
-    assert summary["cameras_source"] == "robot_selfcal"
-    assert summary["fit"]["score"] >= params.fit_min
-    sc = summary["self_calibration"]
+    assert summary.cameras_source == "robot_selfcal"
+    assert summary.fit["score"] >= params.fit_min
+    sc = summary.self_calibration
     assert abs(sc["pan_zero_deg"] - (rig.kinematics.pan_zero_deg - 3.0)) <= 0.5, sc
     cloud = _cloud(scan)
     near = cKDTree(ref).query(cloud)[0] <= 2e-3
