@@ -110,3 +110,32 @@ def test_perturbed_real_rig_self_calibrates(shared_data, tmp_path):
     assert len(cloud) >= 0.6 * len(ref), (len(cloud), len(ref))
     stored = json.loads(scan.get_fileset(CAMERAS).get_file(CAMERAS_NAME).read_raw())
     assert stored["source"] == "robot_selfcal" and stored["self_calibration"]["pan_zero_deg"] == sc["pan_zero_deg"]
+
+
+def test_per_view_rotation_finds_a_roll_and_a_shift():
+    """A view whose mask is the other views' hull turned 0.6 degrees about the principal point and
+    moved (+3, -2) px: one round's search (roll candidates 0.5 degrees apart) returns that roll
+    within 0.2 degrees (less than half the spacing; later rounds halve it) and the shift within
+    1 px, with a positive gain; an aligned view gets no correction worth making."""
+    from scipy import ndimage
+
+    from leafprobe.perception._selfcal import _best_rotation
+
+    H, W, cx, cy = 240, 320, 160.0, 120.0
+    proj = np.zeros((H, W), dtype=np.uint8)
+    proj[60:180, 150:160] = 1  # a stem
+    proj[60:80, 100:230] = 1   # a leaf pair
+    proj[150:170, 180:240] = 1  # a side leaf
+    angle = np.radians(0.6)
+    c, s = np.cos(angle), np.sin(angle)
+    # mask(x') = proj(R^-1 (x' - t - c) + c): pixel x of proj goes to R (x - c) + c + t
+    matrix = np.array([[c, -s], [s, c]])  # (row, col): the inverse of the rotation by +angle
+    t = np.array([-2.0, 3.0])  # (dv, du)
+    centre = np.array([cy, cx])
+    offset = centre - matrix @ (centre + t)
+    mask = (ndimage.affine_transform(proj.astype(float), matrix, offset=offset, order=1) > 0.5).astype(np.uint8)
+    rolls = np.radians(np.linspace(-1.0, 1.0, 5))
+    du, dv, roll, gain = _best_rotation(proj, mask, 12, cx, cy, rolls)
+    assert abs(np.degrees(roll) - 0.6) < 0.2 and abs(du - 3.0) <= 1.0 and abs(dv + 2.0) <= 1.0 and gain > 0.05
+    du, dv, roll, gain = _best_rotation(proj, proj.copy(), 12, cx, cy, rolls)
+    assert abs(np.degrees(roll)) < 0.15 and abs(du) <= 0.5 and abs(dv) <= 0.5 and gain < 0.01
