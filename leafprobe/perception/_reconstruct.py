@@ -476,7 +476,7 @@ def romi_image_cameras(scan: Scan, ids: list[str]) -> tuple[list[CameraPose], Ca
 class ReconstructSummary:
     """What :func:`reconstruct` did, in SI units (the CLI prints it, ``--json`` dumps :meth:`to_dict`).
 
-    Attributes
+    Parameters
     ----------
     scan : str
     points, voxels : int
@@ -551,7 +551,7 @@ class ReconstructSummary:
 class Reconstruction:
     """Arrays out of :func:`reconstruct_views` (SI units, CNC frame).
 
-    Attributes
+    Parameters
     ----------
     masks : (V, H, W) uint8 ndarray
         Plant masks of every view after the spatial prior (0/1).
