@@ -353,7 +353,11 @@ class SegmentParams(_Model):
     smooth sheets (neighbours within 1.75 cells whose local normals agree within
     ``smooth_angle_deg``, samples of planarity at least ``min_planarity``), so that leaves touching
     at a crease or at their bases (a rosette, the young pair at a stem tip) stay apart;
-    ``"hdbscan"`` clusters on density alone. A leaf still not flat after splitting is flagged
+    ``"hdbscan"`` clusters on density alone. A piece with at least ``sliver_share`` of its samples
+    touching one larger piece is a sliver of it (a bend, a rolled margin, a carved leaf's lower
+    shell) and joins it (1 disables); so does a piece under ``cut_piece_area_cm2`` (0 disables)
+    that hangs on its neighbour by a seam at least 1.5 times its width (the tip of a curled leaf
+    beyond a fold). A leaf still not flat after splitting is flagged
     ``unresolved``. Targets: flags ``too_small`` below ``min_probe_area_cm2``,
     ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
     ``max_curl_ratio`` x width.
@@ -373,10 +377,11 @@ class SegmentParams(_Model):
     merge_distance_mm: float = Field(15.0, ge=0)
     merge_angle_deg: float = Field(15.0, ge=0, le=90)
     max_flatness: float = Field(0.35, gt=0, le=1)
+    sliver_share: float = Field(0.7, gt=0, le=1)
+    cut_piece_area_cm2: float = Field(4.0, ge=0)
     min_probe_area_cm2: float = Field(4.0, ge=0)
     max_thickness_ratio: float = Field(0.3, gt=0)
     max_curl_ratio: float = Field(0.25, gt=0)
-    seed: int = 0
 
     @field_validator("scales")
     @classmethod
@@ -475,6 +480,23 @@ class ProbeParams(_Model):
     sim_leaf_shift_m: float = Field(0.0, ge=0, le=0.03, description="twin only: leaves move by up to this between scan and probe")
     sim_leaf_angle_deg: float = Field(0.0, ge=0, le=30, description="twin only: and turn by up to this")
     sim_movement_seed: int = Field(0, ge=0, description="twin only: seed of the leaf movement")
+    policy: Literal["fixed", "adaptive"] = Field(
+        "fixed", description="fixed: every planned location of every leaf in plan order; adaptive: after each "
+        "measurement the sampling policy picks the next leaf and location, or stops")
+    target: Literal["spread", "ranking"] = Field(
+        "spread", description="adaptive: what to learn, the plant's between-leaf spread or the ranking of its leaves")
+    precision: float = Field(0.0, ge=0, description="adaptive: stop once the target's uncertainty is at most this "
+                             "(spread: standard error in indicator units; ranking: expected fraction of leaf pairs "
+                             "in the wrong order); 0 = measure until the budget or the candidates run out")
+    budget_s: float = Field(0.0, ge=0, description="adaptive: sensor + travel time the plant may take, s; 0 = no limit")
+    indicator: str = Field("stress_ratio", min_length=1,
+                           description="adaptive: the trace parameter the policy models (analyze_trace's names)")
+    prior_mean: float = Field(0.48, description="adaptive: expected plant mean of the indicator (defaults: the stress ratio on 20 twin plants)")
+    prior_between_sd: float = Field(0.12, gt=0, description="adaptive: expected between-leaf sd of the indicator")
+    prior_within_sd: float = Field(0.01, gt=0, description="adaptive: expected location-to-location sd on a leaf")
+    candidates: int = Field(9, ge=2, le=20, description="adaptive, plans without locations: candidate points per "
+                            "leaf, the centre and a circle of location_radius_m (9: the fixed 5 and the diagonals)")
+    leaf_switch_s: float = Field(10.0, ge=0, description="adaptive: time to change leaf (retreat, approach, photos), s")
 
 
 class AnalyzeParams(_Model):
@@ -539,6 +561,8 @@ def load_config(path: str | Path | None = None, *, cwd: str | Path | None = None
     path : str or Path, optional
         A TOML file. If omitted, ``./leafprobe.toml`` (in ``cwd``) is used when present, else the
         defaults.
+    cwd : str or Path, optional
+        Folder searched for ``leafprobe.toml`` when ``path`` is not given (default: the current one).
 
     Raises
     ------

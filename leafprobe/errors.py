@@ -17,6 +17,7 @@ __all__ = [
     "FilesetMissingError",
     "ScanLockedError",
     "InputDataError",
+    "ArtifactError",
     "DeviceError",
     "DeviceNotConnectedError",
     "DeviceTimeoutError",
@@ -42,6 +43,12 @@ class InputDataError(LeafprobeError, ValueError):
     """Input data (images, poses, point clouds, traces) cannot be used as given."""
 
 
+class ArtifactError(InputDataError):
+    """A pipeline file (``leaves.json``, ``plan.json``, ...) does not follow its schema, or carries a
+    schema version this leafprobe cannot read (``leafprobe.artifacts``).
+    """
+
+
 class StoreError(LeafprobeError):
     """A problem with the scan database."""
 
@@ -63,6 +70,13 @@ class ScanLockedError(StoreError):
 
     ``holder`` is what the lock file says about its holder: ``pid``, ``host``, ``since`` (ISO
     8601 UTC) and ``command``, or None when unknown.
+
+    Parameters
+    ----------
+    message : str
+        What is locked and how to fix it.
+    holder : dict, optional
+        What the lock file says about its holder (pid, host, command, since).
     """
 
     def __init__(self, message: str, *, holder: dict | None = None) -> None:
@@ -83,7 +97,15 @@ class DeviceTimeoutError(DeviceError, TimeoutError):
 
 
 class FirmwareError(DeviceError):
-    """The firmware answered with an error code."""
+    """The firmware answered with an error code.
+
+    Parameters
+    ----------
+    message : str
+        What went wrong and how to fix it.
+    code : int, optional
+        The firmware's error code.
+    """
 
     def __init__(self, message: str, *, code: int | None = None) -> None:
         super().__init__(message)

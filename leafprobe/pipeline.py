@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 from leafprobe.config import Config
 from leafprobe.errors import InputDataError
-from leafprobe.io import read_json
+from leafprobe.artifacts import PlanSummary, read_analysis, read_plan, read_trace_metadata, read_true_leaves
 from leafprobe.store import (ANALYSIS, CAMERAS, GROUND_TRUTH, IMAGES, LEAVES, MASKS, MEASUREMENTS, PLAN,
                              POINTCLOUD, open_scan)
 
@@ -45,7 +45,7 @@ PROVENANCE_KEY = "leafprobe_stages"
 class Stage:
     """One stage of the pipeline.
 
-    Attributes
+    Parameters
     ----------
     name : str
         The stage (and its sub-command).
@@ -102,22 +102,38 @@ def _fileset_digest(scan: Any, fileset_id: str) -> str | None:
     return h.hexdigest()
 
 
-def _provenance(scan: Any, stage: Stage, config: Config) -> dict[str, Any]:
+def _provenance(scan: Any, stage: Stage, config: Config,
+                inputs: dict[str, str | None] | None = None) -> dict[str, Any]:
+    """The stage's provenance record; ``inputs`` are input digests already computed (a stage does
+    not change its inputs, so :func:`run_stage` hashes them once, not before and after)."""
     return {"params": _params_digest(stage, config),
-            "inputs": {fs: _fileset_digest(scan, fs) for fs in stage.inputs},
+            "inputs": inputs if inputs is not None else {fs: _fileset_digest(scan, fs) for fs in stage.inputs},
             "outputs": {fs: _fileset_digest(scan, fs) for fs in stage.outputs}}
 
 
-def stage_status(scan: Any, stage: str, config: Config) -> str:
+def stage_status(scan: Any, stage: str, config: Config,
+                 inputs: dict[str, str | None] | None = None) -> str:
     """Whether ``stage`` of ``scan`` is ``"up to date"``, ``"stale"`` (outputs made from other
-    parameters or inputs, or rewritten since) or ``"missing"`` (no output)."""
+    parameters or inputs, or rewritten since) or ``"missing"`` (no output).
+
+    Parameters
+    ----------
+    scan : Scan
+        The scan.
+    stage : str
+        A stage name of :data:`STAGES`.
+    config : Config
+        The configuration the stage would run with.
+    inputs : dict, optional
+        The digests of the stage's input filesets when the caller has them already.
+    """
     st = _BY_NAME[stage]
     if not all(scan.has_fileset(fs) for fs in st.outputs):
         return "missing"
     if stage == "scan":  # the pictures are the data: never stale once taken
         return "up to date"
     recorded = (scan.get_metadata(PROVENANCE_KEY) or {}).get(stage)
-    return "up to date" if recorded == _provenance(scan, st, config) else "stale"
+    return "up to date" if recorded == _provenance(scan, st, config, inputs) else "stale"
 
 
 def _check_range(from_: str | None, to: str | None) -> list[Stage]:
@@ -166,7 +182,8 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
     st = _BY_NAME[stage]
     t0 = time.perf_counter()
     scan = open_scan(scan_path) if Path(scan_path).is_dir() else None
-    status = stage_status(scan, stage, config) if scan is not None else "missing"
+    inputs = {fs: _fileset_digest(scan, fs) for fs in st.inputs} if scan is not None else None
+    status = stage_status(scan, stage, config, inputs) if scan is not None else "missing"
     if status == "up to date" and not force or (stage == "scan" and status != "missing"):
         logger.info("%s: %s, skipped", stage, status)
         return {"stage": stage, "status": "skipped", "reason": status, "seconds": 0.0}
@@ -182,19 +199,18 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
             raise InputDataError(f"scan '{scan.id}' has no fileset '{missing[0]}'; run "
                                  f"`leafprobe run {scan_path} --from {before}` (or `leafprobe {before}`) first")
         if stage == "reconstruct":
-            summary = reconstruct(scan, config.reconstruct, config.rig, progress=progress)
+            summary = reconstruct(scan, config.reconstruct, config.rig, progress=progress).to_dict()
         elif stage == "segment":
             summary = segment(scan, config.segment, progress=progress)
         elif stage == "plan":
-            doc = plan(scan, config.plan, config.rig, plot=True, progress=progress)
-            summary = {"targets": len(doc["targets"]), "unreachable": doc["unreachable"],
-                       "path_length_m": doc["path_length_m"], "estimated_seconds": doc["estimated_seconds"]}
+            plan(scan, config.plan, config.rig, plot=True, progress=progress)
+            summary = PlanSummary.of(read_plan(scan)).model_dump()
         elif stage == "probe":
             summary = run_probe(scan_path, config, fresh=force and status != "missing", progress=progress)
         else:
             summary = analyze(scan, config.analyze, progress=progress)
     records = dict(scan.get_metadata(PROVENANCE_KEY) or {})
-    records[stage] = _provenance(scan, st, config)
+    records[stage] = _provenance(scan, st, config, None if st.robot else inputs)  # the probe may re-plan
     scan.set_metadata(PROVENANCE_KEY, records)
     seconds = round(time.perf_counter() - t0, 2)
     logger.info("%s done in %.1f s", stage, seconds)
@@ -290,28 +306,29 @@ def run_pipeline(scan_path: str | Path, config: Config, *, plant: str = "pilea",
 
 def _leaf_table(scan: Any) -> list[dict[str, Any]]:
     """Per measured leaf: the analysis' means and, for a simulated scan, the true state."""
-    analysis = read_json(scan.get_fileset(ANALYSIS).get_file("analysis"))
+    from leafprobe.fluorescence import Trace
+
+    analysis = read_analysis(scan)
     probe_hits: dict[int, int] = {}
     truth: dict[int, str] = {}
     if scan.has_fileset(GROUND_TRUTH):
-        truth = {int(leaf["id"]): leaf["physiology"]["state"]
-                 for leaf in read_json(scan.get_fileset(GROUND_TRUTH).get_file("leaves"))}
+        truth = {leaf.id: leaf.physiology["state"] for leaf in read_true_leaves(scan).leaves}
         # which true leaf the simulated sensor faced, per found leaf (majority over locations)
         votes: dict[int, Counter] = {}
         for f in scan.get_fileset(MEASUREMENTS).get_files():
-            lid = f.get_metadata("leaf_id")
-            if lid is None or f.ext != "json":
+            if f.ext != "json":  # photos and the journal
                 continue
-            hit = json.loads(f.read_raw()).get("metadata", {}).get("sim_leaf_id")
-            votes.setdefault(int(lid), Counter())[hit] += 1
+            lid = read_trace_metadata(f).leaf_id
+            hit = Trace.from_json(f.read_raw(), source=str(f.path)).metadata.get("sim_leaf_id")
+            votes.setdefault(lid, Counter())[hit] += 1
         probe_hits = {lid: c.most_common(1)[0][0] for lid, c in votes.items()}
     rows = []
-    for leaf in analysis.get("leaves", []):
-        lid = int(leaf["leaf_id"])
-        p = leaf.get("parameters", {})
-        row = {"leaf_id": lid, "n": leaf.get("n"),
-               "stress_ratio": (p.get("stress_ratio") or {}).get("mean"),
-               "fv_fm": (p.get("fv_fm") or {}).get("mean"), "flags": leaf.get("flags", [])}
+    for leaf in analysis.leaves:
+        lid = int(leaf.leaf_id)
+        p = leaf.parameters
+        row = {"leaf_id": lid, "n": leaf.n,
+               "stress_ratio": p["stress_ratio"].mean if "stress_ratio" in p else None,
+               "fv_fm": p["fv_fm"].mean if "fv_fm" in p else None, "flags": leaf.flags}
         true_leaf = probe_hits.get(lid)
         if truth:
             row["true_leaf"] = true_leaf

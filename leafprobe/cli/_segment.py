@@ -13,7 +13,7 @@ from leafprobe.store import open_scan
 @app.command("segment")
 def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = False) -> None:  # numpydoc ignore=PR01
     """Find the leaves in a reconstructed scan: writes fileset 'leaves' (leaves.json, segmented.ply)."""
-    from leafprobe.perception._segment import segment
+    from leafprobe.perception import segment
 
     cfg = get_config(config)
     s = open_scan(scan)
@@ -22,17 +22,17 @@ def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = 
     if json_:
         emit_json({"scan": str(s.path), **summary})
         return
-    from leafprobe.io import read_json
+    from leafprobe.artifacts import read_leaves
 
-    leaves = read_json(s.get_fileset("leaves").get_file("leaves"))
+    leaves = read_leaves(s).leaves
     typer.echo(f"{summary['leaves']} leaves in {summary['points']} points ({summary['seconds']:.1f} s)")
     for w in summary["warnings"]:
         typer.echo(f"warning: {w}", err=True)
     for leaf in leaves:
-        c = [round(v * 1000, 1) for v in leaf["centroid_m"]]
-        n = [round(v, 3) for v in leaf["normal"]]
-        typer.echo(f"  leaf {leaf['id']:2d}: centroid {c} mm, normal {n}, area {leaf['area_m2'] * 1e4:.1f} cm2"
-                   f"{', ' + ', '.join(leaf['flags']) if leaf['flags'] else ''}")
+        c = [round(v * 1000, 1) for v in leaf.centroid_m]
+        n = [round(v, 3) for v in leaf.normal]
+        typer.echo(f"  leaf {leaf.id:2d}: centroid {c} mm, normal {n}, area {leaf.area_m2 * 1e4:.1f} cm2"
+                   f"{', ' + ', '.join(leaf.flags) if leaf.flags else ''}")
 
 
 @app.command("evaluate")
@@ -42,7 +42,7 @@ def evaluate_cmd(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Score a segmented simulated scan against its ground truth (Hungarian match within 15 mm)."""
-    from leafprobe.perception._evaluate import EVALUATION_KEYS, evaluate
+    from leafprobe.perception import EVALUATION_KEYS, evaluate
 
     result = evaluate(open_scan(scan), min_area_cm2=min_area_cm2)
     out = {k: result[k] for k in EVALUATION_KEYS}

@@ -15,7 +15,6 @@ ratio (:mod:`~leafprobe.fluorescence._stress`) and the light-response curve
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import re
@@ -24,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from leafprobe.artifacts import AnalysisFile, jsonable, read_trace_metadata, write_analysis
 from leafprobe.errors import FilesetMissingError, InputDataError, ProtocolError, TraceError
 from leafprobe.fluorescence import _parameters as P
 from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant, flag_unfinished_probes
@@ -32,7 +32,8 @@ from leafprobe.fluorescence._light_curve import MODELS, fit_light_curve
 from leafprobe.fluorescence._protocols import FluorescenceProtocol, Window, builtin_protocols, load_protocol
 from leafprobe.fluorescence._stress import stress_ratio
 from leafprobe.fluorescence._trace import SATURATION_COUNTS, Trace
-from leafprobe.store import stage
+from leafprobe.store import ANALYSIS, MEASUREMENTS, stage
+from leafprobe.config import AnalyzeParams
 
 logger = logging.getLogger(__name__)
 
@@ -42,14 +43,14 @@ __all__ = ["TraceAnalysis", "analyze_trace", "resolve_protocol", "analyze", "MEA
 #: File ids of trace files in the ``measurements`` fileset.
 MEASUREMENT_FILE_RE = re.compile(r"^leaf(?P<leaf>[A-Za-z0-9\-]+)_loc(?P<loc>\d+)$")
 #: Schema tag of ``analysis.json``.
-ANALYSIS_SCHEMA = "leafprobe.analysis/1"
+ANALYSIS_SCHEMA = AnalysisFile.SCHEMA
 
 
 @dataclass
 class TraceAnalysis:
     """Result of :func:`analyze_trace`.
 
-    Attributes
+    Parameters
     ----------
     protocol : str
         Protocol name.
@@ -79,11 +80,13 @@ class TraceAnalysis:
         Each window's phase, time span (s), number of samples, statistic and value.
     flags : list of str
         Quality flags (see :mod:`leafprobe.fluorescence._flags`).
-    fo_prime_source : {"measured", "calculated"} or None
-        Where ``fo_prime`` comes from: a ``fo_prime`` window of the protocol, or Oxborough-Baker.
     light_curve : dict or None
         ``kind`` ``"etr"`` (per step PAR, Fs, Fm', ΦPSII, NPQ, response = ETR) or ``"closure"``
         (per pulse PAR, mean F, response F̄/Fo - 1), and the fits.
+    light_curve_fits : dict
+        Per light-curve model, its fit (parameters, AIC, failure flags).
+    fo_prime_source : {"measured", "calculated"} or None
+        Where ``fo_prime`` comes from: a ``fo_prime`` window of the protocol, or Oxborough-Baker.
     """
 
     protocol: str
@@ -170,7 +173,8 @@ def analyze_trace(trace: Trace, protocol: FluorescenceProtocol | str | None = No
     Examples
     --------
     >>> import numpy as np
-    >>> from leafprobe.fluorescence import load_protocol, simulate_trace, analyze_trace
+    >>> from leafprobe.fluorescence import load_protocol, analyze_trace
+    >>> from leafprobe.sim.leaf_model import simulate_trace
     >>> from leafprobe.sim.physiology import sample_leaf_physiology
     >>> leaf = sample_leaf_physiology("dark-acclimated", np.random.default_rng(0))
     >>> trace = simulate_trace(leaf, load_protocol("stress"), rng=np.random.default_rng(1))
@@ -465,8 +469,6 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     FilesetMissingError
         No ``measurements`` fileset (run ``leafprobe probe`` first), or it holds no trace file.
     """
-    from leafprobe.config import AnalyzeParams
-    from leafprobe.store import ANALYSIS, MEASUREMENTS
 
     params = params or AnalyzeParams()
     if not scan.has_fileset(MEASUREMENTS):
@@ -483,15 +485,14 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     override = load_protocol(params.protocol) if params.protocol else None
     measurements: list[dict] = []
     for n, fi in enumerate(files, 1):
-        md = fi.get_metadata() or {}
+        md = read_trace_metadata(fi)
         m = MEASUREMENT_FILE_RE.match(fi.id)
-        leaf_id = md.get("leaf_id", _int_or_str(m.group("leaf")))
         entry: dict[str, Any] = {
             "file": fi.filename,
-            "leaf_id": leaf_id,
+            "leaf_id": md.leaf_id,
             "location_index": int(m.group("loc")),
-            "location": md.get("location"),
-            "gap_mm": md.get("gap_mm"),
+            "location": md.location,
+            "gap_mm": md.gap_mm,
         }
         try:
             trace = Trace.from_json(fi.read_raw(), source=str(fi.path))
@@ -500,7 +501,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
             elif "protocol_spec" in trace.metadata or trace.protocol in builtin_protocols():
                 proto = resolve_protocol(trace)
             else:
-                proto = resolve_protocol(trace, md.get("protocol"))
+                proto = resolve_protocol(trace, md.protocol)
             res = analyze_trace(trace, proto, saturation_counts=params.saturation_counts,
                                 min_signal_counts=params.min_signal_counts, absorptance=params.absorptance,
                                 ambient_dark_max_umol=params.ambient_dark_max_umol)
@@ -510,7 +511,7 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
                 entry["light_curve"] = res.light_curve
         except (TraceError, ProtocolError) as err:
             logger.warning("%s: %s", fi.filename, err)
-            entry.update(protocol=md.get("protocol"), parameters={}, flags=["error"], windows={}, error=str(err))
+            entry.update(protocol=md.protocol, parameters={}, flags=["error"], windows={}, error=str(err))
         measurements.append(entry)
         if progress is not None:
             progress(n, len(files))
@@ -525,8 +526,9 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         "leaves": leaves,
         "plant": plant,
     }
+    analysis = AnalysisFile.model_validate(jsonable(doc))
     with scan.write_fileset(ANALYSIS, metadata={"schema": ANALYSIS_SCHEMA, "params": params.model_dump(mode="json")}) as w:
-        w.write_raw("analysis", json.dumps(doc, indent=1, allow_nan=False).encode("utf-8"), "json")
+        write_analysis(w, analysis)
     return {
         "scan": scan.id,
         "measurements": len(measurements),
@@ -536,6 +538,3 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
         "plant": plant,
     }
 
-
-def _int_or_str(s: str) -> int | str:
-    return int(s) if s.isdigit() else s

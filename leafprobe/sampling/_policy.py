@@ -11,8 +11,10 @@ The expectation is preposterior: the leaf's posterior mean moves by N(0, v_i - v
 variance after one more value of variance σ_i²), integrated by Gauss-Hermite quadrature, and its
 variance drops to v_i'. So an unmeasured leaf is worth much (it may fall anywhere in the
 ranking), a leaf whose locations disagree (large σ_i) is worth another location, and a leaf
-whose locations agree is left early. On the chosen leaf the location is the candidate
-farthest from the ones already measured there (the leaf's centre first), ties broken by travel.
+whose locations agree is left early. On the chosen leaf the location keeps the measured points
+balanced around the leaf's centre (the centre first, then each point's opposite: a linear
+within-leaf gradient then averages out of the leaf's mean), then is the farthest from the ones
+already measured there, ties broken by travel.
 
 The plant stops when the target's uncertainty is at most ``precision`` (``spread``: the standard
 error of the between-leaf sd, in indicator units; ``ranking``: the expected fraction of leaf
@@ -45,7 +47,7 @@ _GH_W = _GH_W / _GH_W.sum()
 class SamplingPlan:
     """What to sample, under which limits.
 
-    Attributes
+    Parameters
     ----------
     positions_m : (L, K, 3) array_like
         World position (metres) of candidate location k of leaf i; a row of NaN = not available
@@ -62,6 +64,8 @@ class SamplingPlan:
         CNC speed, m/s.
     leaf_switch_s : float
         Extra time to change leaf, seconds.
+    leaf_ids : sequence of int, optional
+        The leaves' ids, for the decisions' reasons (default: their indices).
     """
 
     positions_m: NDArray[np.float64]
@@ -72,6 +76,7 @@ class SamplingPlan:
     sensor_s: float = 147.0
     speed_m_s: float = 0.05
     leaf_switch_s: float = 10.0
+    leaf_ids: tuple[int, ...] | None = None
     _shape: tuple[int, int] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -84,6 +89,8 @@ class SamplingPlan:
             v = float(getattr(self, name))
             if np.isnan(v) or v < 0 or (name == "speed_m_s" and v == 0):
                 raise InputDataError(f"{name} must be a number >= 0 (speed > 0), got {v}")
+        if self.leaf_ids is not None and len(self.leaf_ids) != pos.shape[0]:
+            raise InputDataError(f"leaf_ids gives {len(self.leaf_ids)} ids for {pos.shape[0]} leaves")
         object.__setattr__(self, "positions_m", pos)
         object.__setattr__(self, "_shape", pos.shape[:2])
 
@@ -92,7 +99,7 @@ class SamplingPlan:
 class Decision:
     """The policy's answer.
 
-    Attributes
+    Parameters
     ----------
     stop : bool
         True: measure nothing more on this plant.
@@ -115,7 +122,15 @@ class Decision:
 
 
 def target_uncertainty(post: Posterior, target: str) -> float:
-    """The target's uncertainty under ``post`` (module docstring units)."""
+    """The target's uncertainty under ``post`` (module docstring units).
+
+    Parameters
+    ----------
+    post : Posterior
+        The posterior of the random-effects model.
+    target : str
+        ``"spread"`` or ``"ranking"``.
+    """
     if target == "spread":
         return float(spread(post.mean, post.var)[1])
     return float(ranking_discordance(post.mean, post.var))
@@ -195,13 +210,17 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
         cand = np.flatnonzero(available[i])
         p = pos[i, cand]
         meas = pos[i, done[i]]
+        centre = np.nanmean(pos[i], axis=0)
+        # balance first: the measured points' centroid stays on the leaf centre (a linear gradient
+        # across the leaf then averages out), then spread, then travel
+        imbalance = np.linalg.norm((meas - centre).sum(0) + (p - centre), axis=-1) / (len(meas) + 1)
         if meas.size:
             spread_score = np.linalg.norm(p[:, None] - meas[None], axis=-1).min(1)
         else:
-            centre = np.nanmean(pos[i], axis=0)
             spread_score = -np.linalg.norm(p - centre, axis=-1)
         t = np.zeros(cand.size) if at_m is None else np.linalg.norm(p - np.asarray(at_m, float), axis=-1) / plan.speed_m_s
-        best = np.lexsort((t, -np.round(spread_score, 6)))[0]
+        scale = max(float(np.nanmax(np.linalg.norm(pos[i] - centre, axis=-1))), 1e-9)
+        best = np.lexsort((t, -np.round(spread_score / scale, 3), np.round(imbalance / scale, 3)))[0]
         loc_choice[r] = cand[best]
         travel[r] = t[best] + (plan.leaf_switch_s if at_leaf is not None and i != at_leaf else 0.0)
     cost = plan.sensor_s + travel
@@ -213,11 +232,12 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
     score = np.where(fits, gain / cost, -np.inf)
     r = int(np.argmax(score))
     i = int(open_leaves[r])
+    name = i if plan.leaf_ids is None else plan.leaf_ids[i]
     if post.n[i] == 0:
-        why = f"leaf {i} is not measured yet"
+        why = f"leaf {name} is not measured yet"
     elif post.leaf_sigma2[i] > post.sigma2:
-        why = f"leaf {i}'s locations disagree (sd {np.sqrt(post.leaf_sigma2[i]):.3g} > pooled {np.sqrt(post.sigma2):.3g})"
+        why = f"leaf {name}'s locations disagree (sd {np.sqrt(post.leaf_sigma2[i]):.3g} > pooled {np.sqrt(post.sigma2):.3g})"
     else:
-        why = f"leaf {i} is the most uncertain where it matters for the {plan.target}"
+        why = f"leaf {name} is the most uncertain where it matters for the {plan.target}"
     return Decision(False, i, int(loc_choice[r]), f"{why}; expected {plan.target} uncertainty "
                     f"{u_now:.4g} -> {u_now - gain[r]:.4g}", u_now, float(cost[r]))

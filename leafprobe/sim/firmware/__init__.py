@@ -77,8 +77,12 @@ def serve_fake_gimbal(
 ) -> contextlib.AbstractContextManager[str]:
     """Serve a :class:`FakeGimbal` for a ``with`` block; yields its pyserial URL.
 
-    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeGimbal`
-    (``pan_switch``, ``start_steps``, stepper geometry).
+    Parameters
+    ----------
+    faults, speedup, pty, port
+        As :func:`serve_fake_grbl`.
+    **kwargs
+        Passed to :class:`FakeGimbal` (``pan_switch``, ``start_steps``, stepper geometry).
     """
     return _serve(FakeGimbal(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
 
@@ -88,7 +92,11 @@ def serve_fake_ambit(
 ) -> contextlib.AbstractContextManager[str]:
     """Serve a :class:`FakeAmbit` for a ``with`` block; yields its pyserial URL.
 
-    Parameters are those of :func:`serve_fake_grbl`; ``**kwargs`` go to :class:`FakeAmbit`
-    (``physiology``, ``seed``, ``calibration``, ``model``).
+    Parameters
+    ----------
+    faults, speedup, pty, port
+        As :func:`serve_fake_grbl`.
+    **kwargs
+        Passed to :class:`FakeAmbit` (``physiology``, ``seed``, ``calibration``, ``model``).
     """
     return _serve(FakeAmbit(faults=faults, clock=ScaledClock(speedup), **kwargs), pty=pty, port=port)
