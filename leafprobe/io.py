@@ -3,7 +3,6 @@
 ========================  ===========================  ==========  =============================
 what                      Python type                  extension   reader / writer
 ========================  ===========================  ==========  =============================
-JSON                      dict / list                  ``json``    read_json / write_json
 RGB image                 (H, W, 3) uint8              ``jpg``     read_image / encode_jpeg
 mask                      (H, W) bool                  ``png``     read_mask / encode_png
 point cloud               points (N, 3) m, normals,    ``ply``     read_point_cloud /
@@ -25,7 +24,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from leafprobe._json import json_default
 import logging
 
 from leafprobe.errors import InputDataError, StoreError
@@ -37,8 +35,6 @@ __all__ = [
     "JOURNAL_EXT",
     "JOURNAL_FILE_ID",
     "parse_journal",
-    "read_json",
-    "encode_json",
     "read_image",
     "decode_image",
     "encode_jpeg",
@@ -48,32 +44,6 @@ __all__ = [
     "decode_point_cloud",
     "encode_point_cloud",
 ]
-
-
-def encode_json(data: Any) -> bytes:
-    """JSON bytes (UTF-8, indented, numpy values converted).
-
-    Parameters
-    ----------
-    data : object
-        A JSON-able value (numpy arrays and scalars are converted).
-    """
-
-    return json.dumps(data, indent=2, default=json_default).encode("utf-8")
-
-
-def read_json(file: File) -> Any:
-    """The JSON value of a store file; InputDataError naming the file when it is not JSON.
-
-    Parameters
-    ----------
-    file : File
-        A store file holding JSON.
-    """
-    try:
-        return json.loads(file.read_raw())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputDataError(f"{file.path} is not valid JSON ({err}); re-run the stage that wrote it") from None
 
 
 def decode_image(data: bytes, *, name: str = "image") -> NDArray[np.uint8]:
