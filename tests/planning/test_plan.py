@@ -237,21 +237,31 @@ def test_params_are_validated():
         config_from_dict({"plan": {"sensor_gap_m": 0.02}})
 
 
-def test_a_half_covered_leaf_is_measured_on_its_exposed_half():
+def _round_leaf_beside_a_plate(x_span: tuple, y_span: tuple, height_m: float):
+    """A flat round leaf (r 30 mm, 600 points) and a plate of points ``height_m`` above it over
+    ``x_span`` x ``y_span`` (``(start, stop, count)`` offsets from the leaf centre, metres); the
+    leaf's centre, outline, points, the plate's points, the occupancy of both and five locations
+    3 mm apart."""
     from leafprobe.planning import Occupancy
-    from leafprobe.planning._core import LeafGeometry
 
-    # a round leaf (r 30 mm); a plate 30 mm above covers its x < -10 mm part
     c = np.array([0.375, 0.27, -0.25])
     th = np.linspace(0, 2 * np.pi, 48, endpoint=False)
     outline = c + 0.03 * np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], 1)
     rng = np.random.default_rng(0)
     rr, aa = 0.03 * np.sqrt(rng.random(600)), 2 * np.pi * rng.random(600)
     leaf = c + np.stack([rr * np.cos(aa), rr * np.sin(aa), np.zeros_like(rr)], 1)
-    xs, ys = np.meshgrid(np.linspace(-0.06, -0.01, 26), np.linspace(-0.05, 0.05, 41))
-    plate = np.stack([c[0] + xs.ravel(), c[1] + ys.ravel(), np.full(xs.size, c[2] + 0.03)], 1)
+    xs, ys = np.meshgrid(np.linspace(*x_span), np.linspace(*y_span))
+    plate = np.stack([c[0] + xs.ravel(), c[1] + ys.ravel(), np.full(xs.size, c[2] + height_m)], 1)
     occ = Occupancy(np.concatenate([leaf, plate]), cell_m=0.0)
     locs = c + np.array([[0, 0, 0], [0.003, 0, 0], [-0.003, 0, 0], [0, 0.003, 0], [0, -0.003, 0]])
+    return c, outline, leaf, plate, occ, locs
+
+
+def test_a_half_covered_leaf_is_measured_on_its_exposed_half():
+    from leafprobe.planning._core import LeafGeometry
+
+    # a round leaf (r 30 mm); a plate 30 mm above covers its x < -10 mm part
+    c, outline, leaf, _, occ, locs = _round_leaf_beside_a_plate((-0.06, -0.01, 26), (-0.05, 0.05, 41), 0.03)
     geom = LeafGeometry(locs, np.tile([0, 0, 1.0], (5, 1)), outline)
     s = PlannerSettings(keepout=KeepOut((0.375, 0.35)))
     plan = plan_leaves([0], [c], [[0, 0, 1.0]], settings=s, workspace=Workspace(), kinematics=HeadKinematics(),
@@ -267,21 +277,11 @@ def test_a_half_covered_leaf_is_measured_on_its_exposed_half():
 
 
 def test_a_leaf_close_above_makes_the_last_piece_come_in_sideways():
-    from leafprobe.planning import Occupancy
     from leafprobe.planning._core import LeafGeometry
 
     # a round leaf (r 30 mm) with a neighbour beside it, 60 mm up (x < -30 mm): the head fits at
     # the sensor pose, but 30 mm up the sensor axis its tilt fork (along x here) would hit it
-    c = np.array([0.375, 0.27, -0.25])
-    th = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-    outline = c + 0.03 * np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], 1)
-    rng = np.random.default_rng(0)
-    rr, aa = 0.03 * np.sqrt(rng.random(600)), 2 * np.pi * rng.random(600)
-    leaf = c + np.stack([rr * np.cos(aa), rr * np.sin(aa), np.zeros_like(rr)], 1)
-    xs, ys = np.meshgrid(np.linspace(-0.09, -0.03, 25), np.linspace(-0.06, 0.06, 49))
-    plate = np.stack([c[0] + xs.ravel(), c[1] + ys.ravel(), np.full(xs.size, c[2] + 0.06)], 1)
-    occ = Occupancy(np.concatenate([leaf, plate]), cell_m=0.0)
-    locs = c + np.array([[0, 0, 0], [0.003, 0, 0], [-0.003, 0, 0], [0, 0.003, 0], [0, -0.003, 0]])
+    c, outline, leaf, plate, occ, locs = _round_leaf_beside_a_plate((-0.09, -0.03, 25), (-0.06, 0.06, 49), 0.06)
     geom = LeafGeometry(locs, np.tile([0, 0, 1.0], (5, 1)), outline, points=leaf)
     s = PlannerSettings(keepout=KeepOut((0.375, 0.35)))
     plan = plan_leaves([0], [c], [[0, 0, 1.0]], settings=s, workspace=Workspace(), kinematics=HeadKinematics(),
