@@ -391,6 +391,24 @@ def _pilea(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.G
     return placed
 
 
+def _polar_outline(x: NDArray, half: NDArray, min_r: float) -> Callable[[NDArray], NDArray]:
+    """The margin ``R(theta)`` (at least ``min_r``) of a blade whose half-width is ``half`` at
+    midrib positions ``x`` (metres from the point the radius is measured from)."""
+    xs = np.concatenate([x, x[::-1]])
+    ys = np.concatenate([half, -half[::-1]])
+    th = np.mod(np.arctan2(ys, xs), 2 * np.pi)
+    rr = np.hypot(xs, ys)
+    order = np.argsort(th)
+    th, rr = th[order], rr[order]
+    th = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
+    rr = np.concatenate([rr, rr, rr])
+
+    def outline(theta: NDArray) -> NDArray:
+        return np.maximum(np.interp(np.mod(theta, 2 * np.pi), th, rr), min_r)
+
+    return outline
+
+
 def _rhomboid_outline(length: float, width: float, x_c: float, teeth: float, rng: np.random.Generator
                       ) -> Callable[[NDArray], NDArray]:
     """Margin ``R(theta)`` of an ovate-rhomboid blade seen from its centre at ``x_c`` on the
@@ -402,19 +420,7 @@ def _rhomboid_outline(length: float, width: float, x_c: float, teeth: float, rng
     half = 0.5 * width * w
     n_teeth = rng.integers(5, 9)
     half = half * (1 + teeth * np.abs(np.sin(np.pi * n_teeth * s)) * (s > 0.2) * (s < 0.9))
-    xs = np.concatenate([s * length, (s * length)[::-1]]) - x_c
-    ys = np.concatenate([half, -half[::-1]])
-    th = np.mod(np.arctan2(ys, xs), 2 * np.pi)
-    rr = np.hypot(xs, ys)
-    order = np.argsort(th)
-    th, rr = th[order], rr[order]
-    th = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
-    rr = np.concatenate([rr, rr, rr])
-
-    def outline(theta: NDArray) -> NDArray:
-        return np.maximum(np.interp(np.mod(theta, 2 * np.pi), th, rr), 0.15 * width)
-
-    return outline
+    return _polar_outline(s * length - x_c, half, 0.15 * width)
 
 
 def _chenopodium(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,
@@ -497,19 +503,7 @@ def _spatulate_outline(length: float, width: float, x_c: float, rng: np.random.G
     w = np.where(s < peak, np.sin(0.5 * np.pi * np.clip(s / peak, 0, 1)) ** 1.4,
                  np.sqrt(np.clip(1 - ((s - peak) / (1 - peak)) ** 2, 0, 1)))
     half = 0.5 * width * np.maximum(w, 0.12 * (s < 0.05))
-    xs = np.concatenate([s * length, (s * length)[::-1]]) - x_c
-    ys = np.concatenate([half, -half[::-1]])
-    th = np.mod(np.arctan2(ys, xs), 2 * np.pi)
-    rr = np.hypot(xs, ys)
-    order = np.argsort(th)
-    th, rr = th[order], rr[order]
-    th = np.concatenate([th - 2 * np.pi, th, th + 2 * np.pi])
-    rr = np.concatenate([rr, rr, rr])
-
-    def outline(theta: NDArray) -> NDArray:
-        return np.maximum(np.interp(np.mod(theta, 2 * np.pi), th, rr), 0.12 * width)
-
-    return outline
+    return _polar_outline(s * length - x_c, half, 0.12 * width)
 
 
 def _curled_height(length: float, width: float, rng: np.random.Generator, *, cup: tuple[float, float],
