@@ -82,28 +82,12 @@ def check_plant(plant) -> None:
     assert np.all(np.hypot(leaf_v[:, 0] - plant.center_m[0], leaf_v[:, 1] - plant.center_m[1]) < 0.15)
 
 
+@pytest.mark.parametrize("kind", PLANT_KINDS)
 @PROPS
 @given(seed=SEEDS)
-def test_pilea_properties(seed):
-    check_plant(generate_plant("pilea", seed=seed))
-
-
-@PROPS
-@given(seed=SEEDS)
-def test_chenopodium_properties(seed):
-    check_plant(generate_plant("chenopodium", seed=seed))
-
-
-@PROPS
-@given(seed=SEEDS)
-def test_rosette_properties(seed):
-    check_plant(generate_plant("rosette", seed=seed))
-
-
-@PROPS
-@given(seed=SEEDS)
-def test_seedling_properties(seed):
-    check_plant(generate_plant("seedling", seed=seed))
+def test_plant_properties(kind, seed):
+    """Every plant kind, over seeds: the invariants of :func:`check_plant`."""
+    check_plant(generate_plant(kind, seed=seed))
 
 
 def test_rosette_is_low_and_crowded_seedling_has_a_young_pair_at_each_tip():
