@@ -71,8 +71,9 @@ from leafprobe.clock import Clock, RealClock
 from leafprobe.config import PlanParams
 from leafprobe.errors import ArtifactError, InputDataError
 from leafprobe.geometry import HeadKinematics, boresight
-from leafprobe.artifacts import (JournalEvent, PhotoMetadata, TraceMetadata, photo_metadata, read_plan,
-                                 read_scan_record, trace_metadata, unfinished_leaves)
+from leafprobe.artifacts import (HeadPose, JournalEvent, PhotoMetadata, PlanFile, PlanLocation, PlanSegment, PlanTarget,
+                                 TraceMetadata, photo_metadata, read_plan, read_scan_record, trace_metadata,
+                                 unfinished_leaves)
 from leafprobe.locks import rig_lock
 from leafprobe.planning import scan_replanner
 from leafprobe.sampling import Prior
@@ -222,20 +223,20 @@ def location_offsets(direction: ArrayLike, count: int, radius_m: float) -> NDArr
     return out
 
 
-def _visits(plan: dict) -> tuple[dict[int, list[dict]], list[dict]]:
+def _visits(plan: PlanFile) -> tuple[dict[int, list[PlanSegment]], list[PlanSegment]]:
     """Split the plan's segments into per-leaf visits and the final moves (e.g. back home).
 
     A leaf's visit is its incoming ``global`` move followed by its ``approach`` and ``retreat``
     legs, in plan order; segments after the last visit (``to_pose == "home"``) are returned apart.
     """
-    visits: dict[int, list[dict]] = {}
-    tail: list[dict] = []
-    for seg in plan.get("segments", []):
-        leaf = seg.get("to_leaf") if seg.get("kind") == "global" else seg.get("from_leaf")
+    visits: dict[int, list[PlanSegment]] = {}
+    tail: list[PlanSegment] = []
+    for seg in plan.segments:
+        leaf = seg.to_leaf if seg.kind == "global" else seg.from_leaf
         if leaf is None:
             tail.append(seg)
         else:
-            visits.setdefault(int(leaf), []).append(seg)
+            visits.setdefault(leaf, []).append(seg)
     return visits, tail
 
 
@@ -322,25 +323,26 @@ def probe(
     clock = clock or RealClock()
     t0 = time.perf_counter()
     try:
-        plan = read_plan(scan).model_dump(mode="json", by_alias=True)  # validated; the legs walk its dicts
+        plan = read_plan(scan)
     except ArtifactError as err:
         raise ArtifactError(f"{err}; nothing was moved") from None
     # the whole plan is checked before the first move
-    check_scan_plan(scan, plan, workspace=rig.cnc.workspace, kinematics=kinematics, params=plan_params)
-    targets = list(plan.get("targets", []))
+    check_scan_plan(scan, plan.model_dump(mode="json", by_alias=True), workspace=rig.cnc.workspace,
+                    kinematics=kinematics, params=plan_params)
+    targets = list(plan.targets)
     if leaves is not None:
         wanted = set(int(i) for i in leaves)
-        unknown = wanted - {int(t["leaf_id"]) for t in targets}
+        unknown = wanted - {t.leaf_id for t in targets}
         if unknown:
             raise InputDataError(f"leaves {sorted(unknown)} are not in the plan of scan '{scan.id}'; "
                                  "`leafprobe plan` lists the planned leaves")
-        targets = [t for t in targets if int(t["leaf_id"]) in wanted]
+        targets = [t for t in targets if t.leaf_id in wanted]
     visits, tail = _visits(plan)
     replan = scan_replanner(scan, plan_params or PlanParams(), kinematics, rig.cnc.workspace)
     session = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
     journal = Journal.open(scan, session)
     done_before = journal.done_leaves()
-    journal.record("session-start", planned=[int(t["leaf_id"]) for t in targets],
+    journal.record("session-start", planned=[t.leaf_id for t in targets],
                    resumed=bool(done_before if adaptive is None else journal.events), protocol=getattr(protocol, "name", str(protocol)),
                    policy="fixed" if adaptive is None else "adaptive")
     measured: list[int] = []
@@ -360,7 +362,7 @@ def probe(
             traces, photos = outcome.traces, outcome.photos
         else:
             for n, target in enumerate(targets, 1):
-                leaf_id = int(target["leaf_id"])
+                leaf_id = target.leaf_id
                 if leaf_id in done_before:
                     skipped.append(leaf_id)
                     if progress:
@@ -372,13 +374,13 @@ def probe(
                                max_correction_m, replan)
                 skip = None
                 for seg in visits.get(leaf_id, []):
-                    kind, to_pose = seg.get("kind"), seg.get("to_pose")
+                    kind, to_pose = seg.kind, seg.to_pose
                     if skip is not None and (to_pose == "sensor" or (kind == "retreat" and to_pose == "photo")):
                         continue  # flagged at the photo pose: back out without approaching
                     if kind == "approach" and to_pose == "photo":
-                        _aim(rig, kinematics, target["photo"])  # aim at the entry point, then come in
+                        _aim(rig, kinematics, ctx.target.photo)  # aim at the entry point, then come in
                     elif kind == "approach" and to_pose == "sensor":
-                        _aim(rig, kinematics, target["sensor"])  # turn: the sensor faces the leaf
+                        _aim(rig, kinematics, ctx.target.sensor)  # turn: the sensor faces the leaf (as re-planned)
                     if ctx.on_axis(seg):
                         ctx.follow_axis_leg(seg)  # stop above the corrected surface / leave from where it is
                     else:
@@ -394,7 +396,7 @@ def probe(
                     elif kind == "approach" and to_pose == "sensor":
                         traces += ctx.measure(protocol, locations=locations, radius_m=location_radius_m)
                     elif kind == "retreat" and to_pose == "photo":
-                        _aim(rig, kinematics, target["photo"])  # unflip
+                        _aim(rig, kinematics, ctx.target.photo)  # unflip
                 if skip is None:
                     journal.record("done", leaf_id=leaf_id, attempt=attempt)
                     measured.append(leaf_id)
@@ -410,7 +412,7 @@ def probe(
         session=session,
         measured=measured,
         skipped_done=skipped,
-        unreachable=[int(u["leaf_id"]) for u in plan.get("unreachable", []) if "leaf_id" in u],
+        unreachable=[u.leaf_id for u in plan.unreachable],
         flagged=flagged,
         traces=traces,
         photos=photos,
@@ -427,7 +429,8 @@ REPLAN_MIN_SCORE = 0.7
 #: Largest spread (metres) of the surface found under a leaf's locations for its move to be believed.
 REPLAN_SPREAD_M = 0.004
 
-#: ``replan(target, shifts_m) -> (new target, last leg) | None``: :func:`leafprobe.planning.scan_replanner`.
+#: ``replan(target, shifts_m) -> (new target, last leg) | None``: :func:`leafprobe.planning.scan_replanner`
+#: (the target as ``plan.json``'s JSON object; :meth:`_LeafRun._replan` converts at this seam).
 Replanner = Callable[[dict, NDArray[np.float64]], "tuple[dict, NDArray[np.float64]] | None"]
 
 
@@ -446,7 +449,7 @@ class _Visit:
     max_correction_m: float
     stereo: bool
     route: Route | None
-    visits: dict[int, list[dict]]
+    visits: dict[int, list[PlanSegment]]
     photos: int = 0
     route_s: float = 0.0  # wall time spent routing (re-planning legs), seconds
     replan: Any = None  # Replanner of a leaf seen moved beyond the limit (:func:`leafprobe.planning.scan_replanner`)
@@ -458,20 +461,23 @@ class _Visit:
         finally:
             self.route_s += time.perf_counter() - t
 
-    def arrive(self, target: dict) -> tuple["_LeafRun", str | None]:
+    def arrive(self, target: PlanTarget) -> tuple["_LeafRun", str | None]:
         """Go to a leaf and down to its sensor pose: the planned (or routed) legs, photos, stereo
-        correction. A flagged leaf is backed out of without approaching (the flag returned)."""
-        lid = int(target["leaf_id"])
+        correction. A flagged leaf is backed out of without approaching (the flag returned); a
+        leaf re-planned on the way is ``ctx.target``."""
+        lid = target.leaf_id
         attempt = self.journal.attempts(lid) + 1
         self.journal.record("start", leaf_id=lid, attempt=attempt)
         ctx = _LeafRun(self.scan, self.rig, self.kin, target, self.journal, self.session, attempt, self.clock,
                        self.settle_s, self.speed, self.max_correction_m, self.replan)
         for seg in self.visits.get(lid, []):
-            kind, to_pose = seg.get("kind"), seg.get("to_pose")
+            kind, to_pose = seg.kind, seg.to_pose
             if kind == "retreat":
                 break
-            if kind == "approach" and to_pose in ("photo", "sensor"):
-                _aim(self.rig, self.kin, target[to_pose])  # the photo angles / turned to face the leaf
+            if kind == "approach" and to_pose == "photo":
+                _aim(self.rig, self.kin, ctx.target.photo)  # the photo angles
+            elif kind == "approach" and to_pose == "sensor":
+                _aim(self.rig, self.kin, ctx.target.sensor)  # turned to face the leaf (as re-planned)
             if ctx.on_axis(seg):
                 ctx.follow_axis_leg(seg)
             else:
@@ -490,16 +496,16 @@ class _Visit:
     def leave(self, ctx: "_LeafRun", *, approached: bool = True) -> None:
         """Back out of a leaf along its planned retreat legs (from wherever the head is)."""
         for seg in self.visits.get(ctx.leaf_id, []):
-            if seg.get("kind") != "retreat":
+            if seg.kind != "retreat":
                 continue
-            if seg.get("to_pose") == "photo":
+            if seg.to_pose == "photo":
                 if not approached:
                     continue
                 if ctx.on_axis(seg):
                     ctx.follow_axis_leg(seg)
                 else:
                     _follow(self.rig, self.kin, seg, self.route, self.speed, ctx.leaf_id)
-                _aim(self.rig, self.kin, ctx.target["photo"])  # unflip
+                _aim(self.rig, self.kin, ctx.target.photo)  # unflip
             else:
                 _follow(self.rig, self.kin, seg, self.route, self.speed, ctx.leaf_id)
         if approached:
@@ -518,30 +524,30 @@ class _AdaptiveOutcome:
     overhead_s: list[float]
 
 
-def _with_locations(target: dict, count: int, radius_m: float) -> dict:
+def _with_locations(target: PlanTarget, count: int, radius_m: float) -> PlanTarget:
     """The target with its plan locations; a plan without them gets the centre and a circle of
-    ``count - 1`` points ``radius_m`` around it (:func:`location_offsets`), each as a location."""
-    if target.get("locations"):
+    ``count - 1`` points ``radius_m`` around it (:func:`location_offsets`), each as a location
+    at the sensor angles."""
+    if target.locations:
         return target
-    se = target["sensor"]
-    off = location_offsets(boresight(se["pan"], se["tilt"]), count, radius_m)
-    surface = target.get("surface_m")
-    return {**target, "locations": [
-        {"position": (np.asarray(se["position"], dtype=float) + o).round(6).tolist(),
-         "point_m": None if surface is None else (np.asarray(surface, dtype=float) + o).round(6).tolist(),
-         "gap_mm": target.get("sensor_gap_mm")} for o in off]}
+    se = target.sensor
+    off = location_offsets(boresight(se.pan, se.tilt), count, radius_m)
+    position, surface = np.asarray(se.position, dtype=float), np.asarray(target.surface_m, dtype=float)
+    return target.model_copy(update={"locations": [
+        PlanLocation(position=(position + o).round(6).tolist(), pan=se.pan, tilt=se.tilt,
+                     point_m=(surface + o).round(6).tolist(), gap_mm=target.sensor_gap_mm) for o in off]})
 
 
-def _candidates(targets: list[dict]) -> NDArray[np.float64]:
+def _candidates(targets: list[PlanTarget]) -> NDArray[np.float64]:
     """(L, K, 3) world points (metres) of the locations of each leaf, NaN-padded."""
     if len(targets) < 2:
         raise InputDataError(f"the adaptive policy needs at least two planned leaves, got {len(targets)}; "
                              "plan more leaves or set probe.policy = \"fixed\"")
-    K = max(len(t["locations"]) for t in targets)
+    K = max(len(t.locations) for t in targets)
     pos = np.full((len(targets), K, 3), np.nan)
     for i, t in enumerate(targets):
-        for k, q in enumerate(t["locations"]):
-            pos[i, k] = q["point_m"] if q.get("point_m") is not None else q["position"]
+        for k, q in enumerate(t.locations):
+            pos[i, k] = q.point_m
     return pos
 
 
@@ -579,7 +585,7 @@ def _measured_on_disk(v: _Visit, ids: list[int], K: int, protocol: Any, policy: 
     return done, sum(cost.get(key, 0.0) for key in done)
 
 
-def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: AdaptivePolicy, *, locations: int,
+def _probe_adaptive(v: _Visit, targets: list[PlanTarget], protocol: Any, policy: AdaptivePolicy, *, locations: int,
                     radius_m: float, progress: Callable[[int, int], None] | None) -> _AdaptiveOutcome:
     """The adaptive loop: decide, journal the decision, go there, measure one location, repeat.
 
@@ -594,7 +600,7 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
     from leafprobe.sampling import SamplingPlan, decide
 
     targets = [_with_locations(t, locations, radius_m) for t in targets]
-    ids = [int(t["leaf_id"]) for t in targets]
+    ids = [t.leaf_id for t in targets]
     pos = _candidates(targets)
     sensor_s = float(sum(ph.duration_s for ph in protocol.phases))
     plan = SamplingPlan(pos, policy.prior, target=policy.target, precision=policy.precision,
@@ -627,6 +633,7 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
             if ctx is not None:
                 v.leave(ctx)
             ctx, flag = v.arrive(targets[d.leaf])
+            targets[d.leaf] = ctx.target  # re-planned on arrival: a later visit uses the new poses
             cur = d.leaf
             if flag is not None:
                 out.overhead_s.append(decide_s + v.route_s)
@@ -660,18 +667,18 @@ def _probe_adaptive(v: _Visit, targets: list[dict], protocol: Any, policy: Adapt
     return out
 
 
-def _follow(rig: Any, kinematics: HeadKinematics, seg: dict, route: Route | None, speed: float | None,
+def _follow(rig: Any, kinematics: HeadKinematics, seg: PlanSegment, route: Route | None, speed: float | None,
             leaf_id: int | None) -> None:
     """Travel one planned segment; if the robot is not at its start, route to its end instead."""
-    waypoints = np.asarray(seg["waypoints"], dtype=float)
+    waypoints = np.asarray(seg.waypoints, dtype=float)
     here = kinematics.gimbal_centre(rig.cnc.get_position())
     if np.linalg.norm(waypoints[0] - here) <= AT_START_TOL_M:
         _travel(rig, kinematics, waypoints, speed)
         return
-    if seg.get("kind") != "global":
+    if seg.kind != "global":
         raise InputDataError(
             f"the robot is {np.linalg.norm(waypoints[0] - here) * 1000:.0f} mm away from the start of the "
-            f"planned {seg.get('kind')} leg to the {seg.get('to_pose')} pose of leaf {leaf_id}; the plan does not match this run, "
+            f"planned {seg.kind} leg to the {seg.to_pose} pose of leaf {leaf_id}; the plan does not match this run, "
             "re-run `leafprobe plan`"
         )
     if route is None:
@@ -685,20 +692,20 @@ def _follow(rig: Any, kinematics: HeadKinematics, seg: dict, route: Route | None
 class _LeafRun:
     """One leaf's photo, stereo correction and measurements (state shared by the steps)."""
 
-    def __init__(self, scan: Scan, rig: Any, kinematics: HeadKinematics, target: dict, journal: Journal,
+    def __init__(self, scan: Scan, rig: Any, kinematics: HeadKinematics, target: PlanTarget, journal: Journal,
                  session: str, attempt: int, clock: Clock, settle_s: float, speed_m_s: float | None,
                  max_correction_m: float, replan: Replanner | None = None) -> None:
         self.scan, self.rig, self.kin, self.target, self.journal = scan, rig, kinematics, target, journal
         self.session, self.attempt, self.clock, self.settle_s, self.speed = session, attempt, clock, settle_s, speed_m_s
         self.max_correction_m = max_correction_m
         self.replan = replan
-        self.leaf_id = int(target["leaf_id"])
+        self.leaf_id = target.leaf_id
         self.images: list[tuple[NDArray[np.uint8], Any]] = []
         self.correction = None  # (K,) metres along the sensor axis, NaN = not measured
         self.moved = None  # (K,) metres: where a re-planned leaf's surface was found (recorded with the traces)
         self.final = None  # the re-planned last leg (gimbal centres), photo pose -> sensor pose
 
-    def _shoot(self, name: str, pose: dict) -> None:
+    def _shoot(self, name: str, pose: HeadPose) -> None:
         from leafprobe.io import encode_jpeg
 
         _aim(self.rig, self.kin, pose)
@@ -706,46 +713,43 @@ class _LeafRun:
         rgb = self.rig.camera.grab()
         cnc = self.rig.cnc.get_position()
         self.scan.append_file(MEASUREMENTS, f"leaf{self.leaf_id}_{name}", encode_jpeg(rgb), "jpg", photo_metadata(
-            PhotoMetadata(leaf_id=self.leaf_id, cnc_m=cnc.tolist(), pan_rad=pose["pan"], tilt_rad=pose["tilt"],
+            PhotoMetadata(leaf_id=self.leaf_id, cnc_m=cnc.tolist(), pan_rad=pose.pan, tilt_rad=pose.tilt,
                           session=self.session, attempt=self.attempt)))
         self.journal.record(name, leaf_id=self.leaf_id, attempt=self.attempt, file=f"leaf{self.leaf_id}_{name}")
-        self.images.append((rgb, self.kin.camera_pose(cnc, *self.kin.device_angles(pose["pan"], pose["tilt"]))))
+        self.images.append((rgb, self.kin.camera_pose(cnc, *self.kin.device_angles(pose.pan, pose.tilt))))
 
     def photos(self) -> int:
-        """The leaf photo at the photo pose, and the stereo partner when the plan has one."""
-        self._shoot("photo", self.target["photo"])
-        st = self.target.get("stereo")
-        if st is None:
-            return 1
-        photo_g = np.asarray(self.target["photo"]["position"], dtype=float)
-        self.rig.cnc.move_to(self.kin.cnc_position(np.asarray(st["position"], dtype=float)), speed=self.speed)
+        """The leaf photo at the photo pose, and the stereo partner at the plan's stereo pose."""
+        self._shoot("photo", self.target.photo)
+        st = self.target.stereo
+        photo_g = np.asarray(self.target.photo.position, dtype=float)
+        self.rig.cnc.move_to(self.kin.cnc_position(np.asarray(st.position, dtype=float)), speed=self.speed)
         self._shoot("stereo", st)
         self.rig.cnc.move_to(self.kin.cnc_position(photo_g), speed=self.speed)
         return 2
 
-    def on_axis(self, seg: dict) -> bool:
+    @staticmethod
+    def on_axis(seg: PlanSegment) -> bool:
         """Whether a leg is the plan's last approach to (or first retreat from) the sensor pose
-        of a plan with locations (those legs end or start on the sensor axis)."""
-        return "surface_m" in self.target and (
-            (seg.get("kind") == "approach" and seg.get("to_pose") == "sensor")
-            or (seg.get("kind") == "retreat" and seg.get("to_pose") == "photo"))
+        (those legs end or start on the sensor axis)."""
+        return (seg.kind, seg.to_pose) in (("approach", "sensor"), ("retreat", "photo"))
 
     def _height(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
         """Height (metres) of gimbal-centre points above the planned sensor pose, along the axis."""
-        return (np.atleast_2d(pts) - np.asarray(self.target["sensor"]["position"], dtype=float)) @ self._axis()
+        return (np.atleast_2d(pts) - np.asarray(self.target.sensor.position, dtype=float)) @ self._axis()
 
-    def follow_axis_leg(self, seg: dict) -> None:
+    def follow_axis_leg(self, seg: PlanSegment) -> None:
         """Travel the approach leg only down to ``hop`` above the highest corrected location (so a
         leaf found higher than planned is never pressed), or the retreat leg from where the head is."""
-        w = np.asarray(seg["waypoints"], dtype=float)
+        w = np.asarray(seg.waypoints, dtype=float)
         if self.final is not None:  # re-planned: the new last leg (and back along it)
-            w = self.final if seg.get("kind") == "approach" else self.final[::-1]
+            w = self.final if seg.kind == "approach" else self.final[::-1]
         axis = self._axis()
-        s_pose = np.asarray(self.target["sensor"]["position"], dtype=float)
+        s_pose = np.asarray(self.target.sensor.position, dtype=float)
         rel = w - s_pose
         on_line = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1) < 1e-5
         h = self._height(w)
-        if seg.get("kind") == "approach":
+        if seg.kind == "approach":
             corr = self.correction if self.correction is not None else np.zeros(1)
             stop = max(0.0, float(np.nanmax(corr)) if np.isfinite(corr).any() else 0.0) + self.hop()
             i = len(w)
@@ -762,11 +766,12 @@ class _LeafRun:
         _travel(self.rig, self.kin, path, self.speed)
 
     def hop(self) -> float:
-        return float(self.target.get("hop_mm", 5.0)) / 1000.0 if self.target.get("locations") else 0.0
+        """Lift between two locations, metres (0 for a plan without locations: the circle is not hopped)."""
+        return self.target.hop_mm / 1000.0 if self.target.locations else 0.0
 
     def _axis(self) -> NDArray[np.float64]:
-        se = self.target["sensor"]
-        return boresight(se["pan"], se["tilt"])  # at the sensor angles the boresight points out of the leaf
+        se = self.target.sensor
+        return boresight(se.pan, se.tilt)  # at the sensor angles the boresight points out of the leaf
 
     def corrections_mm(self) -> list[float | None]:
         if self.correction is None:
@@ -775,13 +780,12 @@ class _LeafRun:
 
     def correct(self, *, stereo: bool) -> str | None:
         """Measure the surface under every location; the flag that skips the leaf, or None."""
-        locs = self.target.get("locations") or [{"point_m": self.target.get("surface_m")}]
-        if not stereo or len(self.images) < 2 or locs[0].get("point_m") is None:
+        if not stereo or len(self.images) < 2:
             return None
         from leafprobe.acquisition._stereo import surface_along_axis
 
         (rgb1, pose1), (rgb2, pose2) = self.images[:2]
-        points = np.array([q["point_m"] for q in locs], dtype=float)
+        points = np.array([q.point_m for q in self.target.locations] or [self.target.surface_m], dtype=float)
         check = surface_along_axis(rgb1, pose1, rgb2, pose2, self.rig.camera.intrinsics, points, self._axis(),
                                    search_m=self.max_correction_m + 0.004)
         c = check.correction_m.copy()
@@ -814,19 +818,19 @@ class _LeafRun:
         if not ok[0] or not score[0] >= REPLAN_MIN_SCORE or ok.sum() < min(3, len(found_m)) \
                 or float(np.nanmax(found_m) - np.nanmin(found_m)) > REPLAN_SPREAD_M:
             return "leaf_moved"
-        res = self.replan(self.target, found_m) if self.replan is not None and self.target.get("locations") else None
+        res = self.replan(self.target.model_dump(mode="json"), found_m) \
+            if self.replan is not None and self.target.locations else None
         if res is None:
             return "leaf_moved"
-        new, final = res
+        new, final = PlanTarget.model_validate(res[0]), res[1]
         kept = [k for k in range(len(found_m)) if np.isfinite(found_m[k])]
-        self.target.clear()
-        self.target.update(new)  # the caller aims with the same dict
+        self.target = new  # the caller aims at ``ctx.target``
         self.final = np.asarray(final, dtype=float)
-        self.correction = np.zeros(len(new["locations"]))
+        self.correction = np.zeros(len(new.locations))
         self.moved = found_m[kept]
         self.journal.record("replanned", leaf_id=self.leaf_id, attempt=self.attempt,
                             moved_mm=[round(float(v) * 1000.0, 3) for v in self.moved],
-                            sensor=new["sensor"])
+                            sensor=new.sensor.model_dump())
         logger.info("leaf %d moved by %.1f mm: its approach was planned again", self.leaf_id,
                     float(self.moved[0]) * 1000.0)
         return None
@@ -834,16 +838,16 @@ class _LeafRun:
     def measure(self, protocol: Any, *, locations: int, radius_m: float) -> int:
         """Run the protocol at every location (each trace stored before moving on); the count."""
         target, kin, rig = self.target, self.kin, self.rig
-        sensor_g = np.asarray(target["sensor"]["position"], dtype=float)
+        sensor_g = np.asarray(target.sensor.position, dtype=float)
         axis = self._axis()
         name = getattr(protocol, "name", str(protocol))
-        locs = target.get("locations")
+        locs = target.locations
         if locs:  # the plan's locations, at most ``locations`` of them
-            poses = [np.asarray(q["position"], dtype=float) for q in locs[:locations]]
-            gaps = [q.get("gap_mm") for q in locs[:locations]]
+            poses = [np.asarray(q.position, dtype=float) for q in locs[:locations]]
+            gaps = [q.gap_mm for q in locs[:locations]]
         else:  # a plan without locations: the centre and a circle around it
             poses = [sensor_g + o for o in location_offsets(axis, locations, radius_m)]
-            gaps = [target.get("sensor_gap_mm")] * len(poses)
+            gaps = [target.sensor_gap_mm] * len(poses)
         hop = self.hop()
         corr = self.correction if self.correction is not None else np.zeros(len(poses))
         if not locs:  # one correction (the target's) for the circle of locations
@@ -864,8 +868,7 @@ class _LeafRun:
             trace = rig.ambit.run(protocol)
             file_id = f"leaf{self.leaf_id}_loc{k}"
             # the spot measured on the leaf: the plan's surface point, moved by the stereo correction
-            spot = (np.asarray(locs[k]["point_m"], dtype=float) + corr[k] * axis).round(6).tolist() \
-                if locs and locs[k].get("point_m") is not None else None
+            spot = (np.asarray(locs[k].point_m, dtype=float) + corr[k] * axis).round(6).tolist() if locs else None
             self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", trace_metadata(
                 TraceMetadata(leaf_id=self.leaf_id, location=k, offset_m=(goal - sensor_g).tolist(), protocol=name,
                               gap_mm=gaps[k], correction_mm=round(float(corr[k] if self.moved is None else self.moved[k])
@@ -886,12 +889,12 @@ class _LeafRun:
 
         Returns the trace, or None when the stereo check found no usable surface there (not moved).
         """
-        locs = self.target["locations"]
+        locs = self.target.locations
         corr = self.correction[k] if self.correction is not None else 0.0
         if not np.isfinite(corr):
             return None
         kin, rig, axis, hop = self.kin, self.rig, self._axis(), self.hop()
-        goal = np.asarray(locs[k]["position"], dtype=float) + corr * axis
+        goal = np.asarray(locs[k].position, dtype=float) + corr * axis
         here = kin.gimbal_centre(rig.cnc.get_position())
         lift = max(float(self._height(here)[0]), float(self._height(goal + hop * axis)[0]))
         for p in (here + (lift - float(self._height(here)[0])) * axis, goal + (lift - float(self._height(goal)[0])) * axis,
@@ -900,12 +903,11 @@ class _LeafRun:
         self.clock.sleep(self.settle_s)
         trace = rig.ambit.run(protocol)
         file_id = f"leaf{self.leaf_id}_loc{k}"
-        spot = None if locs[k].get("point_m") is None else \
-            (np.asarray(locs[k]["point_m"], dtype=float) + corr * axis).round(6).tolist()
-        offset = (goal - np.asarray(self.target["sensor"]["position"], dtype=float)).tolist()
+        spot = (np.asarray(locs[k].point_m, dtype=float) + corr * axis).round(6).tolist()
+        offset = (goal - np.asarray(self.target.sensor.position, dtype=float)).tolist()
         self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", trace_metadata(
             TraceMetadata(leaf_id=self.leaf_id, location=k, offset_m=offset, protocol=getattr(protocol, "name", str(protocol)),
-                          gap_mm=locs[k].get("gap_mm"), correction_mm=round(float(corr) * 1000.0, 3), location_m=spot,
+                          gap_mm=locs[k].gap_mm, correction_mm=round(float(corr) * 1000.0, 3), location_m=spot,
                           session=self.journal.session, attempt=self.attempt)))
         self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)
         rig.cnc.move_to(kin.cnc_position(goal + hop * axis), speed=self.speed)
@@ -917,8 +919,8 @@ def _travel(rig: Any, kinematics: HeadKinematics, gimbal_path: NDArray[np.float6
     rig.cnc.travel(cnc_path, speed=speed)
 
 
-def _aim(rig: Any, kinematics: HeadKinematics, pose: dict) -> None:
-    pan_d, tilt_d = kinematics.device_angles(float(pose["pan"]), float(pose["tilt"]))
+def _aim(rig: Any, kinematics: HeadKinematics, pose: HeadPose) -> None:
+    pan_d, tilt_d = kinematics.device_angles(pose.pan, pose.tilt)
     rig.gimbal.move_to(pan_d, tilt_d)
 
 
