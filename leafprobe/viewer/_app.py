@@ -360,6 +360,36 @@ def _scan_page(view: ScanView, scan_ids: list[str], leaf_id: int | None) -> Any:
     ])
 
 
+#: The page's HTML: Dash's own, plus a script in the head that starts fetching and compiling plotly.js
+#: at once, while the renderer boots and the server builds the page, instead of after the first graph
+#: mounts. ``dcc.Graph`` loads plotly.js only when ``window.Plotly`` is unset; a promise of it
+#: (replaced by the library itself when the script runs) makes the graph wait for this one fetch.
+_INDEX = """<!DOCTYPE html>
+<html>
+    <head>
+        {%metas%}
+        <title>{%title%}</title>
+        {%favicon%}
+        {%css%}
+        <script>
+        window.Plotly = new Promise(function (resolve, reject) {
+            var s = document.createElement("script");
+            s.src = "PLOTLY_URL"; s.async = true;
+            s.onload = function () { resolve(window.Plotly); }; s.onerror = reject;
+            document.head.appendChild(s);
+        });
+        </script>
+    </head>
+    <body>
+        {%app_entry%}
+        <footer>
+            {%config%}
+            {%scripts%}
+            {%renderer%}
+        </footer>
+    </body>
+</html>"""
+
 _PHOTO_SMALL = {"maxHeight": "300px", "maxWidth": "400px", "cursor": "zoom-in"}
 _PHOTO_FULL = {"maxWidth": "none", "maxHeight": "none", "cursor": "zoom-out", "position": "relative", "zIndex": 10}
 
@@ -368,9 +398,10 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
                extra_hosts: Iterable[str] = ()):
     """Build the viewer for the scans of ``db``.
 
-    A page is built whole on the server by one callback of the page's address (``?scan=ID&leaf=N``),
-    figures included, so a scan page is drawn after one round trip; picking a leaf, a colour or
-    another scan then updates only what changes.
+    A page is built whole on the server for the page's address (``?scan=ID&leaf=N``), figures
+    included, and arrives with the layout itself, so nothing waits on a callback before the first
+    drawing; plotly.js is fetched from the page's head meanwhile. Picking a leaf, a colour or another
+    scan then updates only what changes.
 
     Parameters
     ----------
@@ -393,6 +424,8 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
     from dash import Input, Output, State, dcc, html
 
     app = dash.Dash(__name__, title="leafprobe", suppress_callback_exceptions=True)
+    app.index_string = _INDEX.replace(
+        "PLOTLY_URL", f"{app.config.requests_pathname_prefix}_dash-component-suites/plotly/package_data/plotly.min.js")
     cache: dict[str, ScanView] = {}
     hosts = allowed_hosts(host, extra_hosts)
 
@@ -427,22 +460,39 @@ def create_app(db: Database, *, scan_id: str | None = None, host: str = "127.0.0
         sid = q.get("scan", [None])[0]
         return sid if sid in scans() else None
 
-    app.layout = html.Div(style={"fontFamily": "sans-serif", "margin": "10px"}, children=[
-        dcc.Location(id="url", refresh=False),
-        html.H2("leafprobe: where on the plant is the stress?"),
-        html.A("← all plants", href="/", id="home-link"),
-        html.Div(id="page"),
-    ])
     initial = scan_id
 
-    @app.callback(Output("page", "children"), Input("url", "search"))
-    def _route(search: str | None):
+    def page_for(search: str | None) -> Any:
         names = scans()
         sid = wanted_scan(search) or (initial if initial in names and not search else None)
         if not sid:
             return _db_page(db)
         view = view_of(sid)
         return _scan_page(view, names, _first_leaf(view, search))
+
+    def layout() -> Any:
+        # Built per request of ``/_dash-layout``, whose Referer is the page's own address: the page
+        # arrives filled with the layout, so no callback round trip stands before the first drawing.
+        from flask import has_request_context, request
+
+        search = urlsplit((request.referrer if has_request_context() else None) or "").query
+        search = f"?{search}" if search else ""
+        return html.Div(style={"fontFamily": "sans-serif", "margin": "10px"}, children=[
+            dcc.Location(id="url", refresh=False),
+            dcc.Store(id="page-search", data=search),
+            html.H2("leafprobe: where on the plant is the stress?"),
+            html.A("← all plants", href="/", id="home-link"),
+            html.Div(page_for(search), id="page"),
+        ])
+
+    app.layout = layout
+
+    @app.callback(Output("page", "children"), Output("page-search", "data"), Input("url", "search"),
+                  State("page-search", "data"))
+    def _route(search: str | None, built_for: str | None):
+        if (search or "") == (built_for or ""):
+            raise dash.exceptions.PreventUpdate  # the page shown was built for this address
+        return page_for(search), search or ""
 
     @app.callback(Output("url", "search"), Input("scan-select", "value"), State("url", "search"),
                   prevent_initial_call=True)

@@ -136,3 +136,37 @@ def test_db_page_then_scan_page_in_a_browser(browser, served, demo_db):
     browser.get(f"{served}/?scan=unmeasured")
     wait.until(EC.text_to_be_present_in_element((By.ID, "missing-note"), "leafprobe reconstruct"))
     _shot(browser, "viewer-unmeasured.png")
+
+
+def test_the_layout_arrives_with_the_page_it_was_asked_for(served):
+    """The page comes filled in ``/_dash-layout`` (the address is its Referer): no callback stands
+    before the first drawing, for a scan page as for the database page."""
+    import json
+    import urllib.request
+
+    def layout(referer: str) -> str:
+        req = urllib.request.Request(served + "/_dash-layout", headers={"Referer": referer})
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return json.dumps(json.load(r))
+
+    scan_page = layout(f"{served}/?scan=pilea-1")
+    assert '"leaf-title"' in scan_page and "pilea-1: leaves coloured by" in scan_page
+    assert '"db-table"' in layout(f"{served}/") and '"leaf-title"' not in layout(f"{served}/")
+    assert "not in this database" not in layout(f"{served}/?scan=../../etc")  # an unknown scan: the DB page
+
+
+@pytest.mark.slow
+def test_picking_another_scan_and_back_shows_each_scans_page(browser, served):
+    from selenium.common.exceptions import StaleElementReferenceException
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    wait = WebDriverWait(browser, 60, ignored_exceptions=(StaleElementReferenceException,))
+    browser.get(f"{served}/?scan=pilea-0")
+    wait.until(lambda d: "pilea-0: leaves coloured by" in d.find_element(By.ID, "cloud-graph").text)
+    for sid in ("pilea-1", "pilea-0"):
+        browser.find_element(By.ID, "scan-select").click()
+        wait.until(lambda d: d.find_element(
+            By.XPATH, f"//label[contains(@class, 'dash-dropdown-option')][.//input[@value='{sid}']]")).click()
+        wait.until(lambda d: d.current_url.endswith(f"?scan={sid}")
+                   and f"{sid}: leaves coloured by" in d.find_element(By.ID, "cloud-graph").text)
