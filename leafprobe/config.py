@@ -358,7 +358,9 @@ class SegmentParams(_Model):
     shell) and joins it (1 disables); so does a piece under ``cut_piece_area_cm2`` (0 disables)
     that hangs on its neighbour by a seam at least 1.5 times its width (the tip of a curled leaf
     beyond a fold). A leaf still not flat after splitting is flagged
-    ``unresolved``. Targets: flags ``too_small`` below ``min_probe_area_cm2``,
+    ``unresolved`` (``unresolved_reason = "not_planar"``), and so is a leaf larger than
+    ``max_leaf_area_ratio`` x the median leaf area of a plant of at least 4 leaves (``"too_large"``:
+    several leaves the carve could not part, e.g. a canopy top). Targets: flags ``too_small`` below ``min_probe_area_cm2``,
     ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
     ``max_curl_ratio`` x width.
     """
@@ -377,6 +379,7 @@ class SegmentParams(_Model):
     merge_distance_mm: float = Field(15.0, ge=0)
     merge_angle_deg: float = Field(15.0, ge=0, le=90)
     max_flatness: float = Field(0.35, gt=0, le=1)
+    max_leaf_area_ratio: float = Field(6.0, gt=1)
     sliver_share: float = Field(0.7, gt=0, le=1)
     cut_piece_area_cm2: float = Field(4.0, ge=0)
     min_probe_area_cm2: float = Field(4.0, ge=0)

@@ -176,10 +176,7 @@ def segment_points(points: ArrayLike, *, voxel_m: float | None = None,
         for i, leaf in enumerate(leaves):
             leaf["id"] = i
             instance[full == leaf.pop("instance")] = i
-            # not one flat sheet after the split: the carve did not resolve this leaf's surface
-            # (too thin, too curled, or two leaves it could not part); said, not silently kept
-            if leaf.get("flatness", 0.0) > params.max_flatness and "unresolved" not in leaf["flags"]:
-                leaf["flags"].append("unresolved")
+        _flag_unresolved(leaves, max_flatness=params.max_flatness, max_area_ratio=params.max_leaf_area_ratio)
         # leaf points of dropped instances become "other"
         label[(label == 1) & (instance < 0)] = 0
         timings["targets"] = time.perf_counter() - t0
@@ -190,6 +187,40 @@ def segment_points(points: ArrayLike, *, voxel_m: float | None = None,
     logger.info("segmented %d points: %d leaf points, %d leaves", n, int((label == 1).sum()), len(leaves))
     return SegmentResult(label=label, instance=instance, leaves=leaves, leaf_probability=leaf_prob,
                          warnings=warnings, timings_s=timings)
+
+
+def _flag_unresolved(leaves: list[dict], *, max_flatness: float, max_area_ratio: float,
+                     min_leaves: int = 4) -> None:
+    """Flag, in place, the leaves whose surface the carve did not resolve into one leaf.
+
+    ``unresolved_reason``: ``"too_large"`` when a leaf's area exceeds ``max_area_ratio`` times
+    the median leaf area of a plant of at least ``min_leaves`` leaves (several leaves carved as
+    one: a canopy top, leaves stacked closer than a voxel; on the twin the largest leaf is at most
+    2.7 x the median), else ``"not_planar"`` when its flatness exceeds ``max_flatness`` after the
+    split (too thin, too curled, or two leaves it could not part). Such a leaf gets the flag
+    ``unresolved``: said, not silently kept as one leaf.
+
+    Examples
+    --------
+    >>> leaves = [{"area_m2": a, "flatness": f, "flags": []}
+    ...           for a, f in [(1.2e-2, 0.2), (9e-4, 0.5), (8e-4, 0.1), (7e-4, 0.1), (6e-4, 0.1)]]
+    >>> _flag_unresolved(leaves, max_flatness=0.35, max_area_ratio=6.0)
+    >>> [leaf["unresolved_reason"] for leaf in leaves]
+    ['too_large', 'not_planar', None, None, None]
+    """
+    areas = np.array([leaf["area_m2"] for leaf in leaves], dtype=float)
+    typical = float(np.median(areas)) if len(leaves) >= min_leaves else np.inf
+    for leaf, area in zip(leaves, areas):
+        reason = None
+        if area > max_area_ratio * typical:
+            reason = "too_large"
+        elif leaf.get("flatness", 0.0) > max_flatness:
+            reason = "not_planar"
+        leaf["unresolved_reason"] = reason
+        if reason is not None and "unresolved" not in leaf["flags"]:
+            leaf["flags"].append("unresolved")
+            logger.info("leaf of %.1f cm² unresolved (%s): the carve did not part it into one leaf",
+                        area * 1e4, reason)
 
 
 def _pointcloud_file(scan: Scan):

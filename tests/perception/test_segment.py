@@ -18,7 +18,7 @@ from leafprobe.perception._evaluate import match_leaves
 from leafprobe.perception._segment import segment, segment_points
 from leafprobe.store import open_scan
 
-from leafclouds import carved_plant, stem
+from leafclouds import carved_leaf, carved_plant, stem
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 DATA = Path(__file__).resolve().parent / "data"
@@ -283,3 +283,22 @@ def test_simulated_pilea_meets_the_goals(sim_segmented_scan):
     r = evaluate(open_scan(sim_segmented_scan))
     assert r["f1"] >= 0.95, r
     assert r["centroid_error_mm_median"] <= 2.0 and r["normal_error_deg_median"] <= 8.0, r
+
+
+def test_a_canopy_carved_as_one_sheet_is_reported_unresolved_not_silently_kept():
+    """Six separate leaves and, beside them, a 'canopy top': several leaves the carve fused into one
+    sheet of ~140 cm² (like chenopodium-20250728's top). The sheet is found, but flagged
+    ``unresolved`` with the reason ``too_large``; none of the six real leaves is."""
+    rng = np.random.default_rng(3)
+    p, lab, _, leaves = carved_plant(6, seed=5)
+    canopy = [
+        carved_leaf(np.array([0.12 + dx, dy, -0.20]), [0, 0, 1], 0.045, 0.03, rng=rng)
+        for dx in (0.0, 0.05, 0.1) for dy in (0.0, 0.045)
+    ]
+    res = segment_points(np.concatenate([p, *canopy]), voxel_m=0.001)
+    big = max(res.leaves, key=lambda leaf: leaf["area_m2"])
+    assert big["area_m2"] > 1.2e-2, [leaf["area_m2"] for leaf in res.leaves]
+    assert big["unresolved_reason"] == "too_large" and "unresolved" in big["flags"]
+    m = match_leaves([leaf for leaf in res.leaves if leaf is not big], _truth(leaves), min_area_m2=0)
+    assert m["matched"] == 6
+    assert all(leaf["unresolved_reason"] is None for leaf in res.leaves if leaf is not big)
