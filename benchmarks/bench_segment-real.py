@@ -19,6 +19,10 @@ Figures (default segmentation parameters, shipped classifier trained on twin sca
   tiny leaves at a stem tip); and for every found leaf target
   the share of the views whose frame holds it in which it projects inside the plant's mask (goal
   >= 0.9 for every target).
+- per real scan with stored COLMAP cameras (``tests/perception/data/chenopodium-*_cameras.json``)
+  but no labels yet (chenopodium-20250728): leaves found, the largest leaf's area, and, as for
+  every scan, ``unresolved``: the leaves flagged ``unresolved`` with their area and
+  ``unresolved_reason`` (``too_large``: several leaves carved as one; ``not_planar``), F1 None.
 """
 
 from __future__ import annotations
@@ -81,14 +85,20 @@ def romi_virtual_plant(params: SegmentParams, keep: dict | None = None) -> dict:
         "centroid_error_pct_of_width_max": None if mx is None else 100 * mx / width,
         "normal_error_deg_median": r["normal_error_deg_median"],
         "leaves_ge_1cm2_scaled": r["leaves_true_area_ge_1_units2"], "matched_ge_1cm2_scaled": r["matched_area_ge_1_units2"],
-        "points": r["points"], "segment_s": r["segment_s"],
+        "points": r["points"], "segment_s": r["segment_s"], "unresolved": r["unresolved"],
     }
+
+
+def _unresolved(found: list[dict]) -> list[dict]:
+    return [{"id": leaf["id"], "area_cm2": round(leaf["area_m2"] * 1e4, 1), "reason": leaf["unresolved_reason"]}
+            for leaf in found if leaf.get("unresolved_reason")]
 
 
 def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, min_area_m2: float,
               params: SegmentParams) -> dict:
-    labels = json.loads((DATA / f"{name}_leaves.json").read_text())
-    cameras = REPO / labels["cameras"]
+    label_file = DATA / f"{name}_leaves.json"
+    labels = json.loads(label_file.read_text()) if label_file.exists() else None
+    cameras = REPO / labels["cameras"] if labels else DATA / f"{name}_cameras.json"
     db = workdir / "db"
     if not db.exists():
         Database(db, create=True)
@@ -106,26 +116,32 @@ def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, m
     found = read_leaves(scan).model_dump()["leaves"]
     # the labels hold every leaf of >= min_area; a smaller found leaf may be a real unlabelled one
     big = [leaf for leaf in found if leaf["area_m2"] >= min_area_m2]
+    common = {"leaves_found": len(found), "leaves_found_ge_min_area": len(big),
+              "largest_leaf_cm2": round(max((leaf["area_m2"] for leaf in found), default=0.0) * 1e4, 1),
+              "unresolved": _unresolved(found), "flagged": summary["flagged"], "points": summary["points"],
+              "reconstruct_s": t_rec, "segment_s": summary["seconds"], "reconstruct_points": rec.points,
+              "scan_path": str(dest)}
+    if labels is None:  # not labelled (yet): what was found, and what was flagged
+        return {"labelled_leaves": None, "f1": None, **common}
     m = match_leaves(big, labels["leaves"], max_distance_m=match_m, min_area_m2=min_area_m2)
     support = target_mask_support(scan, found)
     shares = [s["share"] for s in support if s["share"] is not None]
     return {
         "labelled_leaves": len(labels["leaves"]), "labelled_ge_min_area": m["leaves_true"],
-        "leaves_found": len(found), "leaves_found_ge_min_area": m["leaves_found"], "matched": m["matched"], "precision": m["precision"],
+        "matched": m["matched"], "precision": m["precision"],
         "recall": m["recall"], "f1": m["f1"], "centroid_error_mm_median": m["centroid_error_mm_median"],
         "centroid_error_mm_max": m["centroid_error_mm_max"],
         "target_in_mask_share_min": min(shares) if shares else None,
         "targets_in_mask_ge_90pct": sum(1 for s in shares if s >= 0.9), "targets": len(found),
-        "flagged": summary["flagged"], "points": summary["points"], "reconstruct_s": t_rec,
-        "segment_s": summary["seconds"], "reconstruct_points": rec.points,
-        "scan_path": str(dest),
+        **common,
     }
 
 
 def run(args: list[str]) -> dict:
     ap = argparse.ArgumentParser(prog="bench_segment-real")
     ap.add_argument("--scans", nargs="+",
-                    default=sorted(p.name.removesuffix("_leaves.json") for p in DATA.glob("*_leaves.json")))
+                    default=sorted({p.name.removesuffix("_leaves.json") for p in DATA.glob("*_leaves.json")}
+                                   | {p.name.removesuffix("_cameras.json") for p in DATA.glob("chenopodium-*_cameras.json")}))
     ap.add_argument("--skip-romi", action="store_true")
     ap.add_argument("--image-scale", type=float, default=0.5)
     ap.add_argument("--match-mm", type=float, default=15.0)

@@ -30,6 +30,9 @@ Figures:
   rosette) so that the physical parameters apply, carved at 0.15 units (pixel footprint ~0.23
   units); leaf count and centroid errors (in scene units; match within 1.5 units) are reported,
   with the default parameters and with ``leaf_threshold = 0.5``.
+- ``unresolved_flagged`` (per kind) and ``unresolved`` (romi): leaves flagged ``unresolved``, by
+  ``unresolved_reason`` (``too_large``, ``not_planar``); on the twin every leaf is resolvable, so
+  a ``too_large`` there is a false flag.
 
 ``--workdir DIR`` keeps the simulated scans and reconstructions for reuse (the timings of scan and
 reconstruct are then not re-measured).
@@ -45,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from leafprobe.artifacts import read_leaves
 from leafprobe.config import ReconstructParams, SegmentParams
 from leafprobe.io import read_point_cloud
 from leafprobe.perception._evaluate import evaluate, match_leaves
@@ -103,6 +107,8 @@ def _pooled(rows: list[dict]) -> dict:
         "normal_error_deg_p90": float(np.quantile(ne, 0.9)) if ne else None,
         "normal_error_deg_max": float(np.max(ne)) if ne else None,
         "f1_per_plant": [round(r["f1"], 3) for r in rows],
+        "unresolved_flagged": {reason: sum(r["unresolved"].count(reason) for r in rows)
+                               for reason in ("too_large", "not_planar")},
     }
 
 
@@ -235,6 +241,8 @@ def _romi_virtual_plant(voxel_units: float = 0.15, scale: float = 10.0,
         "leaves_true_area_ge_1_units2": big["leaves_true"], "matched_area_ge_1_units2": big["matched"],
         "true_areas_units2": sorted(round(t_["area_m2"] * 1e6 / scale**2, 3) for t_ in truth),
         "found_areas_units2": sorted(round(f_["area_m2"] * 1e6 / scale**2, 3) for f_ in res.leaves),
+        "unresolved": [{"area_units2": round(f_["area_m2"] * 1e6 / scale**2, 3), "reason": f_["unresolved_reason"]}
+                       for f_ in res.leaves if f_["unresolved_reason"]],
     }
 
 
@@ -259,6 +267,7 @@ def run(args: list[str]) -> dict:
             summary = segment(scan, SegmentParams())
             seg_times.append(summary["seconds"])
             r = evaluate(scan, min_area_cm2=_MIN_AREA_CM2.get(kind, a.min_area_cm2))
+            r["unresolved"] = [leaf.unresolved_reason for leaf in read_leaves(scan).leaves if leaf.unresolved_reason]
             r.update(times)
             rows.append(r)
             clouds.append(read_point_cloud(scan.get_fileset(POINTCLOUD).get_file("PointCloud"))["points"])

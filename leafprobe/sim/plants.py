@@ -524,7 +524,9 @@ def _rosette(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random
              margin: float) -> list[tuple[NDArray, NDArray]]:
     """Arabidopsis-like rosette: a short crown above the soil, many small spatulate cupped leaves
     on petioles radiating by the golden angle, older ones longer and flatter, young ones small and
-    upright in the centre; sometimes a thin bolting stem."""
+    upright in the centre; often a thin bolting stem, which then carries the youngest two to four
+    leaves as small cauline leaves (0.3-1.5 cm², nearly sessile) at nodes along it, as on
+    romi-virtual_plant's inflorescence."""
     crown_h = rng.uniform(0.016, 0.026)
     crown = np.array([center[0] + rng.normal(0, 0.002), center[1] + rng.normal(0, 0.002), soil_z + crown_h])
     internode = 0.0016  # the rosette's compressed stem: each younger leaf a little higher
@@ -532,16 +534,19 @@ def _rosette(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random
     crown_top = crown + [0, 0, internode * n]
     _add_stem(b, _bezier(bottom, 0.5 * (bottom + crown_top), crown_top, 30), np.linspace(0.0028, 0.0020, 30),
               sides=10)
-    if rng.random() < 0.5:  # a bolting inflorescence stem
+    path = None
+    if rng.random() < 0.6:  # a bolting inflorescence stem
         top = crown_top + [rng.normal(0, 0.01), rng.normal(0, 0.01), rng.uniform(0.10, 0.16)]
         top[2] = min(top[2], -0.13)
         path = _bezier(crown_top, 0.5 * (crown_top + top) + np.r_[rng.normal(0, 0.005, 2), 0.0], top, 120)
         _add_stem(b, path, np.linspace(0.0011, 0.0006, 120), sides=6)
+    n_cauline = min(int(rng.integers(2, 5)), n - 4) if path is not None and n >= 6 else 0
+    n_rosette = n - n_cauline
     golden = np.deg2rad(137.5)
     az0 = rng.uniform(0, 2 * np.pi)
     placed: list[tuple[NDArray, NDArray]] = []
-    for i in range(n):
-        age = 1.0 - i / max(n - 1, 1)  # 1 = oldest (outer), 0 = youngest (centre)
+    for i in range(n_rosette):
+        age = 1.0 - i / max(n_rosette - 1, 1)  # 1 = oldest (outer), 0 = youngest (centre)
         ok = False
         for attempt in range(80):
             relax = attempt / 80
@@ -564,7 +569,38 @@ def _rosette(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random
                 break
         if not ok:
             raise ConfigError(f"cannot fit {n} rosette leaves without contact (leaf {i} failed); use fewer --leaves")
+    if n_cauline:
+        _cauline_leaves(b, path, range(n_rosette, n), rng, margin, placed)
     return placed
+
+
+def _cauline_leaves(b: _Builder, path: NDArray, leaf_ids: range, rng: np.random.Generator, margin: float,
+                    placed: list[tuple[NDArray, NDArray]]) -> None:
+    """Small, nearly sessile leaves at nodes along an inflorescence ``path`` (metres), spread
+    over its length and around it, each spatulate and a little cupped."""
+    seg = np.cumsum(np.r_[0, np.linalg.norm(np.diff(path, axis=0), axis=1)])
+    spots = np.sort(rng.uniform(0.2, 0.92, len(leaf_ids)))
+    az0 = rng.uniform(0, 2 * np.pi)
+    for k, leaf_id in enumerate(leaf_ids):
+        for attempt in range(60):
+            relax = attempt / 60
+            s = float(np.clip(spots[k] + rng.normal(0, 0.08 * relax), 0.1, 0.97))
+            node = np.array([np.interp(s * seg[-1], seg, path[:, d]) for d in range(3)])
+            length = rng.uniform(0.009, 0.02) * (1 - 0.3 * relax)
+            width = length * rng.uniform(0.35, 0.6)
+            x_c = 0.5 * length
+            az = az0 + k * np.deg2rad(137.5) + rng.normal(0, 0.2 + 0.8 * relax)
+            # a short petiole: the blade's base keeps the builder's clearance from the stem
+            pose = _blade_pose(node, az, pet_len=0.003 + length * rng.uniform(0.05, 0.25),
+                               pet_el=rng.uniform(0.3, 1.0), blade_el=rng.uniform(0.0, 0.8),
+                               roll=rng.normal(0, 0.25), x_c=x_c, node_gap=0.0015)
+            outline = _spatulate_outline(length, width, x_c, rng)
+            height = _curled_height(length, width, rng, cup=(0.2, 1.2), arch=(-0.4, 0.6))
+            if _add_petiolate_blade(b, leaf_id, pose, outline, height, rings=6, sectors=32, pet_ctrl=0.5,
+                                    petiole_r=0.0005, margin=margin, placed=placed):
+                break
+        else:
+            raise ConfigError(f"cannot fit cauline leaf {leaf_id} on the inflorescence without contact")
 
 
 def _seedling(b: _Builder, n: int, center: NDArray, soil_z: float, rng: np.random.Generator,

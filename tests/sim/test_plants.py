@@ -91,16 +91,30 @@ def test_plant_properties(kind, seed):
 
 
 def test_rosette_is_low_and_crowded_seedling_has_a_young_pair_at_each_tip():
-    """A rosette's leaves sit low, around the axis, older (outer) ones larger; a seedling carries
-    a pair of small young leaves close together at the top of each stem."""
+    """A rosette's leaves sit low, around the axis, older (outer) ones larger, except the two to
+    four small cauline leaves along a bolting stem (seeds 0 and 2 bolt); a seedling carries a pair
+    of small young leaves close together at the top of each stem."""
+    cauline_seen = 0
     for seed in range(3):
         ros = generate_plant("rosette", seed=seed)
-        c = np.array([leaf.centroid_m for leaf in ros.leaves])
-        area = np.array([leaf.area_m2 for leaf in ros.leaves])
-        assert np.all(c[:, 2] < ros.base_z_m + 0.06)
+        c_all = np.array([leaf.centroid_m for leaf in ros.leaves])
+        high = c_all[:, 2] >= ros.base_z_m + 0.06
+        if high.any():
+            cauline = np.flatnonzero(high)
+            assert 2 <= len(cauline) <= 4 and cauline.min() == len(ros.leaves) - len(cauline)  # the youngest
+            stem_pts = ros.mesh.triangles_center[ros.face_part == Part.STEM]
+            for i in cauline:
+                assert ros.leaves[i].area_m2 < 2e-4
+                # on the inflorescence: a stem within a leaf's length of the blade's centre
+                assert np.min(np.linalg.norm(stem_pts - c_all[i], axis=1)) < 0.02
+            cauline_seen += len(cauline)
+        c = c_all[~high]
+        area = np.array([leaf.area_m2 for leaf in ros.leaves])[~high]
         r = np.hypot(c[:, 0] - ros.center_m[0], c[:, 1] - ros.center_m[1])
         assert np.corrcoef(r, area)[0, 1] > 0.3  # the large leaves are the outer ones
         assert area[: len(area) // 3].mean() > 2 * area[-(len(area) // 3):].mean()
+        if seed == 2:
+            assert cauline_seen >= 4
         seed_pl = generate_plant("seedling", seed=seed, leaves=6)
         c = np.array([leaf.centroid_m for leaf in seed_pl.leaves])
         area = np.array([leaf.area_m2 for leaf in seed_pl.leaves])
