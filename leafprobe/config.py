@@ -359,7 +359,7 @@ class SegmentParams(_Model):
     that hangs on its neighbour by a seam at least 1.5 times its width (the tip of a curled leaf
     beyond a fold). A leaf still not flat after splitting is flagged
     ``unresolved`` (``unresolved_reason = "not_planar"``), and so is a leaf larger than
-    ``max_leaf_area_ratio`` x the median leaf area of a plant of at least 4 leaves (``"too_large"``:
+    ``max_leaf_area_ratio`` x the upper quartile of the leaf areas of a plant of at least 4 leaves (``"too_large"``:
     several leaves the carve could not part, e.g. a canopy top). Targets: flags ``too_small`` below ``min_probe_area_cm2``,
     ``carved_thick`` above ``max_thickness_ratio`` x width, ``too_curled`` above
     ``max_curl_ratio`` x width.

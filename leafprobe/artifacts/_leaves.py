@@ -40,7 +40,7 @@ class Leaf(_LeafBase):
     flags: list[str] = Field([], description="too_small, too_curled, carved_thick, unresolved, no_margin.")
     unresolved_reason: Literal["too_large", "not_planar"] | None = Field(
         None, description="Why the leaf is flagged unresolved (the carve did not part it into one leaf): "
-        "too_large (area above segment.max_leaf_area_ratio x the plant's median leaf area: likely several "
+        "too_large (area above segment.max_leaf_area_ratio x the upper quartile of the plant's leaf areas: likely several "
         "leaves merged), not_planar (flatness above segment.max_flatness after the split); None when resolved.")
     instance: int | None = Field(None, description="The instance label it came from (segmented.ply).")
     width_m: float | None = Field(None, description="Footprint width, m.")

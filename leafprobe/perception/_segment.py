@@ -194,22 +194,23 @@ def _flag_unresolved(leaves: list[dict], *, max_flatness: float, max_area_ratio:
     """Flag, in place, the leaves whose surface the carve did not resolve into one leaf.
 
     ``unresolved_reason``: ``"too_large"`` when a leaf's area exceeds ``max_area_ratio`` times
-    the median leaf area of a plant of at least ``min_leaves`` leaves (several leaves carved as
-    one: a canopy top, leaves stacked closer than a voxel; on the twin the largest leaf is at most
-    2.7 x the median), else ``"not_planar"`` when its flatness exceeds ``max_flatness`` after the
+    the upper quartile of the leaf areas of a plant of at least ``min_leaves`` leaves (several
+    leaves carved as one: a canopy top, leaves stacked closer than a voxel; the quartile, so that
+    many small fragments do not lower it; on the twin the largest leaf is at most 2.7 x the
+    median), else ``"not_planar"`` when its flatness exceeds ``max_flatness`` after the
     split (too thin, too curled, or two leaves it could not part). Such a leaf gets the flag
     ``unresolved``: said, not silently kept as one leaf.
 
     Examples
     --------
     >>> leaves = [{"area_m2": a, "flatness": f, "flags": []}
-    ...           for a, f in [(1.2e-2, 0.2), (9e-4, 0.5), (8e-4, 0.1), (7e-4, 0.1), (6e-4, 0.1)]]
+    ...           for a, f in [(1.2e-2, 0.2), (9e-4, 0.5), (8e-4, 0.1), (7e-4, 0.1), (6e-4, 0.1), (1e-4, 0.1)]]
     >>> _flag_unresolved(leaves, max_flatness=0.35, max_area_ratio=6.0)
     >>> [leaf["unresolved_reason"] for leaf in leaves]
-    ['too_large', 'not_planar', None, None, None]
+    ['too_large', 'not_planar', None, None, None, None]
     """
     areas = np.array([leaf["area_m2"] for leaf in leaves], dtype=float)
-    typical = float(np.median(areas)) if len(leaves) >= min_leaves else np.inf
+    typical = float(np.quantile(areas, 0.75)) if len(leaves) >= min_leaves else np.inf
     for leaf, area in zip(leaves, areas):
         reason = None
         if area > max_area_ratio * typical:

@@ -137,7 +137,9 @@ def save_points_picture(points_m, instance, leaves, out: Path, title: str, truth
             ax.plot(c[i], c[j], "k+", ms=9)
             ax.annotate("", xy=(c[i] + n[i], c[j] + n[j]), xytext=(c[i], c[j]),
                         arrowprops=dict(arrowstyle="->", color="k"))
-            ax.text(c[i], c[j], f" {leaf['id']}", fontsize=11, weight="bold")
+            why = leaf.get("unresolved_reason")
+            ax.text(c[i], c[j], f" {leaf['id']}" + (f" ({why})" if why else ""), fontsize=11, weight="bold",
+                    color="red" if why else "black")
         for t in truth or []:
             c = np.array(t["centroid_m"]) * 1000
             ax.plot(c[i], c[j], "rx", ms=7)
