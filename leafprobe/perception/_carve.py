@@ -34,7 +34,8 @@ from leafprobe.geometry import CameraIntrinsics, CameraPose
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["CarveResult", "carve", "carve_packed", "carve_numpy", "pack_cameras", "grid_shape", "estimate_carve_bytes"]
+__all__ = ["CarveResult", "carve", "carve_packed", "carve_numpy", "pack_cameras", "grid_shape", "estimate_carve_bytes",
+           "subvoxel_points"]
 
 #: Default refusal limit for one carve (grid + masks + work arrays), bytes.
 DEFAULT_MAX_BYTES = 2_500_000_000
@@ -434,6 +435,88 @@ def carve_packed(m: NDArray[np.uint8], pyr, cams: NDArray[np.float64], bbox: NDA
     if progress:
         progress(levels + 1, levels + 1)
     return CarveResult(occ, origin, float(voxel_m), tested)
+
+
+@numba.njit(parallel=True, cache=True, fastmath=True)
+def _subvoxel_kernel(points, voxel, k, cams, masks, order, tolerance, min_views):
+    """Per point: centroid of the ``k**3`` sub-samples of its voxel that pass the carve test."""
+    N = points.shape[0]
+    out = points.copy()
+    inside = np.zeros(N, dtype=np.int32)
+    step = voxel / k
+    off = 0.5 * (k - 1) * step
+    for m in numba.prange(N):
+        sx = 0.0
+        sy = 0.0
+        sz = 0.0
+        n = 0
+        for a in range(k):
+            x = points[m, 0] - off + a * step
+            for b in range(k):
+                y = points[m, 1] - off + b * step
+                for c in range(k):
+                    z = points[m, 2] - off + c * step
+                    if _point_test(cams, masks, order, x, y, z, tolerance, min_views) == 1:
+                        sx += x
+                        sy += y
+                        sz += z
+                        n += 1
+        inside[m] = n
+        if n > 0:
+            out[m, 0] = sx / n
+            out[m, 1] = sy / n
+            out[m, 2] = sz / n
+    return out, inside
+
+
+def subvoxel_points(points_m: NDArray[np.float64], normals: NDArray[np.float64], masks: NDArray,
+                    poses: Sequence[CameraPose], intrinsics: CameraIntrinsics, *, voxel_m: float, min_views: int,
+                    tolerance: int, samples: int = 3) -> NDArray[np.float64]:
+    """Surface points moved inside their voxels onto the surface the silhouettes carve.
+
+    Each surface voxel is sampled on a regular ``samples**3`` lattice with the carve's own test
+    (:func:`carve`'s rule with ``min_views`` and ``tolerance``). With ``f`` the share of samples
+    inside and ``c`` their centroid, the point is ``c + f/2 * voxel * n`` (``n`` the outward
+    normal): for a plane crossing the voxel this is where the plane cuts the normal through the
+    centroid (exact for an axis-aligned plane), so a voxel the surface only clips gives a point
+    near the surface instead of the voxel centre, up to half a voxel off. The clouds of two carves
+    of one scan then differ by the silhouettes' disagreement, not by the voxel lattice.
+
+    Parameters
+    ----------
+    points_m : (N, 3) float64 ndarray
+        Voxel centres, metres, world frame.
+    normals : (N, 3) float64 ndarray
+        Unit outward normals (:func:`leafprobe.perception._pointcloud.surface_points`).
+    masks : (V, H, W) bool or uint8 ndarray
+        The silhouettes the voxels were carved from.
+    poses : sequence of V CameraPose
+        World-to-camera poses, metres.
+    intrinsics : CameraIntrinsics
+        Camera of the masks.
+    voxel_m : float
+        Voxel edge, metres.
+    min_views, tolerance : int
+        The carve's rule.
+    samples : int
+        Lattice points per axis (odd keeps the centre among them).
+
+    Returns
+    -------
+    points : (N, 3) float64 ndarray
+        Metres; a point whose voxel has no passing sample stays at its centre.
+    """
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0 or samples <= 1:
+        return pts.copy()
+    cams = pack_cameras(poses, intrinsics)
+    m = _check_inputs(masks, cams)
+    centroid, inside = _subvoxel_kernel(pts, float(voxel_m), int(samples), cams, m, _view_order(len(cams)),
+                                        int(tolerance), int(min_views))
+    f = inside / float(samples ** 3)
+    out = centroid + (0.5 * f * float(voxel_m))[:, None] * np.asarray(normals, dtype=float).reshape(-1, 3)
+    out[inside == 0] = pts[inside == 0]
+    return out
 
 
 def carve_numpy(masks: NDArray, poses: Sequence[CameraPose],

@@ -24,7 +24,7 @@ from leafprobe.config import RigConfig, ReconstructParams
 from leafprobe.errors import ConfigError, FilesetMissingError, InputDataError
 from leafprobe.geometry import CameraIntrinsics, CameraPose
 from leafprobe.io import encode_point_cloud
-from leafprobe.perception._carve import CarveResult, carve
+from leafprobe.perception._carve import CarveResult, carve, subvoxel_points
 from leafprobe.perception._fit import FitScore, fit_score
 from leafprobe.perception._masks import plant_mask
 from leafprobe.perception._pointcloud import remove_small_components, surface_points
@@ -403,6 +403,8 @@ def _carve_cloud(scan_id: str, stack_all: NDArray[np.uint8], cams: list[CameraPo
             "plant; fix reconstruct.bbox_m or use reconstruct.bbox = \"auto\""
         )
     points, normals = surface_points(occ, result.origin_m, result.voxel_m)
+    points = subvoxel_points(points, normals, stack, used_poses, cam_intr, voxel_m=result.voxel_m, min_views=min_views,
+                             tolerance=params.tolerance)
     return bbox, source, result, occ, points, normals, min_views, n_used, stack_all, removed
 
 

@@ -416,7 +416,7 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
                    fit_intrinsics: bool = False, global_voxel_m: float = 0.004, global_scale: float = 0.25,
                    view_voxel_m: float = 0.002, view_scale: float = 0.5, rounds: int = 3, coarse_rounds: int = 0,
                    max_evaluations: int = 100, max_view_shift_deg: float = 2.5, max_view_roll_deg: float = 1.0,
-                   prior_margin_m: float | None = 0.02,
+                   prior_margin_m: float | None = 0.02, tilt_margin: float = 0.01,
                    progress: Callable[[int, int], None] | None = None) -> SelfCalibration:
     """Refine the head kinematics, then per-view rotations, so the hull explains every mask.
 
@@ -456,6 +456,9 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
         Spatial mask prior (:func:`leafprobe.perception._masks.spatial_prior`'s workspace rule):
         once the grid has found the plant, mask components outside the projection of its box
         grown by this margin (metres) are dropped; None = off.
+    tilt_margin : float
+        Fit-score gain (mean per-view F1 at ``view_voxel_m``) a change of the fixed tilt must bring
+        to be kept; else the tilt of ``kinematics`` stays.
     progress : callable, optional
         ``progress(done, total)``.
 
@@ -586,10 +589,34 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
         logger.debug("self-calibration: the coarse optimum scores worse than the start at %g mm; refining "
                      "from the start", view_voxel_m * 1000)
         z_c = z0.copy()
-    sol2 = minimize(lambda z: -score(z, carver_h, fine), z_c, method="Nelder-Mead",
-                    options={"initial_simplex": np.array([z_c] + [z_c + 0.5 * np.eye(nz)[i] for i in range(nz)]),
+    # a tilt shared by the whole ring mostly moves the hull up or down, which silhouettes barely
+    # see: the coarse search's tilt is kept only when it is clearly better than the rig's at the
+    # fine level (by ``tilt_margin``), else the rig's tilt stays (a 0.5 degree wander on a flat
+    # objective is a 3 mm vertical error)
+    if z_c[1] != z0[1]:
+        z_t = z_c.copy()
+        z_t[1] = z0[1]
+        s_c, s_t = score(z_c, carver_h, fine), score(z_t, carver_h, fine)
+        if s_t >= s_c - tilt_margin:
+            logger.debug("self-calibration: tilt %+.2f deg from the rig's gains only %.4f (< %.3f): keeping the "
+                         "rig's tilt", z_c[1], s_c - s_t, tilt_margin)
+            z_c = z_t
+    # the fixed tilt is not refined here: a tilt shared by every view of a ring mostly moves the hull
+    # up or down, which the silhouettes cannot see at this level (left free, the search wandered
+    # half a degree on a flat objective: a 3 mm vertical error); the grid and step 1 set it
+    sub = np.array([i for i in range(nz) if i != 1])
+
+    def fine_objective(y: NDArray) -> float:
+        z = z_c.copy()
+        z[sub] = y
+        return -score(z, carver_h, fine)
+
+    y0 = z_c[sub]
+    sol2 = minimize(fine_objective, y0, method="Nelder-Mead",
+                    options={"initial_simplex": np.array([y0] + [y0 + 0.5 * np.eye(len(sub))[i] for i in range(len(sub))]),
                              "maxfev": max(10, max_evaluations // 4), "xatol": 0.05, "fatol": 2e-4})
-    z_best = sol2.x
+    z_best = z_c.copy()
+    z_best[sub] = sol2.x
     x_best, f_best = full(z_best)
     kin = rig.kinematics(x_best)
     intr = with_focal(intrinsics, f_best)

@@ -100,3 +100,23 @@ def test_bad_inputs():
         carve(masks, poses[:3], intr, bbox_m=BBOX, voxel_m=0.01)
     with pytest.raises(InputDataError, match="min < max"):
         carve(masks, poses, intr, bbox_m=[[0, 0], [0, 1], [0, 1]], voxel_m=0.01)
+
+
+def test_subvoxel_points_lie_closer_to_the_surface_than_voxel_centres():
+    """A 4 mm carve of a 30 mm sphere: voxel centres sit up to a voxel inside the surface; the
+    sub-voxel points (carve test on a lattice inside each surface voxel) halve the median radial
+    error and remove most of the inward bias."""
+    from leafprobe.perception._carve import subvoxel_points
+
+    masks, poses, intr = _sphere_views(n=24)
+    voxel = 0.004
+    res = carve(masks, poses, intr, bbox_m=BBOX, voxel_m=voxel, min_views=12, tolerance=0)
+    pts, normals = surface_points(res.occupancy, res.origin_m, res.voxel_m)
+    refined = subvoxel_points(pts, normals, masks, poses, intr, voxel_m=voxel, min_views=12, tolerance=0)
+    assert refined.shape == pts.shape
+    assert np.all(np.abs(refined - pts) <= voxel)  # never leaves the voxel's neighbourhood
+    # a visual hull encloses the sphere: true surface errors are outward, so score the radial error
+    err_centres = np.linalg.norm(pts - CENTRE, axis=1) - RADIUS
+    err_refined = np.linalg.norm(refined - CENTRE, axis=1) - RADIUS
+    assert np.median(np.abs(err_refined)) < 0.6 * np.median(np.abs(err_centres))
+    assert abs(np.median(err_refined)) < abs(np.median(err_centres))
