@@ -438,8 +438,9 @@ def carve_packed(m: NDArray[np.uint8], pyr, cams: NDArray[np.float64], bbox: NDA
 
 
 @numba.njit(parallel=True, cache=True, fastmath=True)
-def _subvoxel_kernel(points, voxel, k, cams, masks, order, tolerance, min_views):
-    """Per point: centroid of the ``k**3`` sub-samples of its voxel that pass the carve test."""
+def _subvoxel_kernel(points, normals, voxel, k, cams, masks, order, tolerance, min_views):
+    """Per point: ``c + f/2 * voxel * n`` from the centroid ``c`` and share ``f`` of the ``k**3``
+    sub-samples of its voxel that pass the carve test, or ``c`` when that point fails the test."""
     N = points.shape[0]
     out = points.copy()
     inside = np.zeros(N, dtype=np.int32)
@@ -463,9 +464,21 @@ def _subvoxel_kernel(points, voxel, k, cams, masks, order, tolerance, min_views)
                         n += 1
         inside[m] = n
         if n > 0:
-            out[m, 0] = sx / n
-            out[m, 1] = sy / n
-            out[m, 2] = sz / n
+            cx = sx / n
+            cy = sy / n
+            cz = sz / n
+            push = 0.5 * voxel * n / (k * k * k)
+            qx = cx + push * normals[m, 0]
+            qy = cy + push * normals[m, 1]
+            qz = cz + push * normals[m, 2]
+            if _point_test(cams, masks, order, qx, qy, qz, tolerance, min_views) == 1:
+                out[m, 0] = qx
+                out[m, 1] = qy
+                out[m, 2] = qz
+            else:  # a thin stem: the surface point would leave the silhouettes; keep the centroid
+                out[m, 0] = cx
+                out[m, 1] = cy
+                out[m, 2] = cz
     return out, inside
 
 
@@ -479,8 +492,10 @@ def subvoxel_points(points_m: NDArray[np.float64], normals: NDArray[np.float64],
     inside and ``c`` their centroid, the point is ``c + f/2 * voxel * n`` (``n`` the outward
     normal): for a plane crossing the voxel this is where the plane cuts the normal through the
     centroid (exact for an axis-aligned plane), so a voxel the surface only clips gives a point
-    near the surface instead of the voxel centre, up to half a voxel off. The clouds of two carves
-    of one scan then differ by the silhouettes' disagreement, not by the voxel lattice.
+    near the surface instead of the voxel centre, up to half a voxel off. Where that point fails
+    the carve test itself (a stem thinner than a voxel), the centroid is kept, so every point is
+    as consistent with the silhouettes as the voxel centres were. The clouds of two carves of one
+    scan then differ by the silhouettes' disagreement, not by the voxel lattice.
 
     Parameters
     ----------
@@ -511,11 +526,9 @@ def subvoxel_points(points_m: NDArray[np.float64], normals: NDArray[np.float64],
         return pts.copy()
     cams = pack_cameras(poses, intrinsics)
     m = _check_inputs(masks, cams)
-    centroid, inside = _subvoxel_kernel(pts, float(voxel_m), int(samples), cams, m, _view_order(len(cams)),
-                                        int(tolerance), int(min_views))
-    f = inside / float(samples ** 3)
-    out = centroid + (0.5 * f * float(voxel_m))[:, None] * np.asarray(normals, dtype=float).reshape(-1, 3)
-    out[inside == 0] = pts[inside == 0]
+    nrm = np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, 3)
+    out, _ = _subvoxel_kernel(pts, nrm, float(voxel_m), int(samples), cams, m, _view_order(len(cams)),
+                              int(tolerance), int(min_views))
     return out
 
 

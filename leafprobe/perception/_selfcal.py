@@ -457,8 +457,8 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
         once the grid has found the plant, mask components outside the projection of its box
         grown by this margin (metres) are dropped; None = off.
     tilt_margin : float
-        Fit-score gain (mean per-view F1 at ``view_voxel_m``) a change of the fixed tilt must bring
-        to be kept; else the tilt of ``kinematics`` stays.
+        Fit-score gain (mean per-view F1 at ``view_voxel_m``) a change of the fixed tilt or of a
+        pan-axis tilt must bring to be kept; else that tilt of ``kinematics`` stays.
     progress : callable, optional
         ``progress(done, total)``.
 
@@ -589,22 +589,23 @@ def _self_calibrate(masks: NDArray, approximate_poses: NDArray, kinematics: Head
         logger.debug("self-calibration: the coarse optimum scores worse than the start at %g mm; refining "
                      "from the start", view_voxel_m * 1000)
         z_c = z0.copy()
-    # a tilt shared by the whole ring mostly moves the hull up or down, which silhouettes barely
-    # see: the coarse search's tilt is kept only when it is clearly better than the rig's at the
-    # fine level (by ``tilt_margin``), else the rig's tilt stays (a 0.5 degree wander on a flat
-    # objective is a 3 mm vertical error)
-    if z_c[1] != z0[1]:
+    # the tilts (the fixed tilt and the pan axis' two) shared by the whole ring mostly move or lean
+    # the hull, which silhouettes barely see: a tilt from the coarse search is kept only when it is
+    # clearly better than the rig's at the fine level (by ``tilt_margin``), else the rig's stays
+    # (a 0.5 degree wander of the fixed tilt on a flat objective is a 3 mm vertical error); the
+    # fine search below leaves them alone
+    tilts = (1, 3, 4)
+    for i in tilts:
+        if z_c[i] == z0[i]:
+            continue
         z_t = z_c.copy()
-        z_t[1] = z0[1]
+        z_t[i] = z0[i]
         s_c, s_t = score(z_c, carver_h, fine), score(z_t, carver_h, fine)
         if s_t >= s_c - tilt_margin:
-            logger.debug("self-calibration: tilt %+.2f deg from the rig's gains only %.4f (< %.3f): keeping the "
-                         "rig's tilt", z_c[1], s_c - s_t, tilt_margin)
+            logger.debug("self-calibration: tilt parameter %d %+.2f deg from the rig's gains only %.4f (< %.3f): "
+                         "keeping the rig's", i, z_c[i] - z0[i], s_c - s_t, tilt_margin)
             z_c = z_t
-    # the fixed tilt is not refined here: a tilt shared by every view of a ring mostly moves the hull
-    # up or down, which the silhouettes cannot see at this level (left free, the search wandered
-    # half a degree on a flat objective: a 3 mm vertical error); the grid and step 1 set it
-    sub = np.array([i for i in range(nz) if i != 1])
+    sub = np.array([i for i in range(nz) if i not in tilts])
 
     def fine_objective(y: NDArray) -> float:
         z = z_c.copy()
