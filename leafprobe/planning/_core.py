@@ -128,6 +128,8 @@ class PlannerSettings:
         With the leaf's segmented points, occupied cells this close to them are the leaf, metres.
     final_margin_m : float
         Margin of the head to the non-target plant at the sensor poses, metres.
+    leaf_clearance_m : float
+        Margin of the head to the target leaf's own sheet at the sensor poses, metres.
     check_step_m : float
         Sampling step of the clearance checks, metres.
     home_m : (float, float, float) or None
@@ -175,6 +177,7 @@ class PlannerSettings:
     exempt_slab_m: float = 0.010
     exempt_pad_m: float = 0.006
     final_margin_m: float = 0.008
+    leaf_clearance_m: float = 0.0015
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True
@@ -215,7 +218,7 @@ class PlannerSettings:
             stereo_baseline_m=params.stereo_baseline_m, cone_deg=params.approach_cone_deg,
             tolerance_deg=params.sensor_tolerance_deg, target_exempt_radius_m=params.target_exempt_radius_m,
             exempt_slab_m=params.exempt_slab_m, exempt_pad_m=params.exempt_pad_m, check_step_m=params.check_step_m,
-            final_margin_m=params.final_margin_m,
+            final_margin_m=params.final_margin_m, leaf_clearance_m=params.leaf_clearance_m,
             home_m=None if params.home_m is None else tuple(params.home_m),
             return_home=params.return_home, exact_order_max=params.exact_order_max,
             speed_m_s=speed_m_s, accel_m_s2=params.accel_m_s2,
@@ -330,6 +333,18 @@ def _exempt(occ: Occupancy | None, c: NDArray, n: NDArray, geom: LeafGeometry, s
     return occ.excluding(c, s.target_exempt_radius_m, normal=n, half_thickness_m=None)
 
 
+def _sheet(c: NDArray, geom: LeafGeometry) -> NDArray:
+    """Points of the target leaf's own sheet (M, 3), metres, which the head may not press into
+    although the leaf is exempt: its surface point and measurement locations (on the upper
+    surface) and its outline (where the carved shells meet the sheet)."""
+    parts = [np.atleast_2d(c)]
+    if geom.locations is not None and len(geom.locations):
+        parts.append(np.asarray(geom.locations, dtype=float).reshape(-1, 3))
+    if geom.outline is not None and len(geom.outline):
+        parts.append(np.asarray(geom.outline, dtype=float).reshape(-1, 3))
+    return np.concatenate(parts)
+
+
 def _lead_directions(d_s: NDArray, per_ring: int, rise_deg: float = 20.0) -> NDArray:
     """Directions of the last piece into the sensor pose, out from it: along the sensor axis
     first, then ``per_ring`` ways sideways (rising ``rise_deg`` from the tangent plane), for
@@ -344,10 +359,12 @@ def _lead_directions(d_s: NDArray, per_ring: int, rise_deg: float = 20.0) -> NDA
 
 
 def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others: Occupancy | None,
-                 column: ColumnMap | None, cnc_ok, pan_hint: float, optic: float, top_z: float):
+                 column: ColumnMap | None, cnc_ok, pan_hint: float, optic: float, top_z: float,
+                 sheet: NDArray | None = None):
     """The first sensor axis (nearest the normal) and last piece (along the axis first, then
     sideways) at which every location's pose, the hops and the last piece ``A -> H -> S`` keep
-    the final margin: ``((d_s, pan, tilt, G, S, A, H), best)``, or ``(None, best)`` with the
+    the final margin from ``others`` and ``leaf_clearance_m`` from the target leaf's ``sheet``
+    (:func:`_sheet`): ``((d_s, pan, tilt, G, S, A, H), best)``, or ``(None, best)`` with the
     best clearance found (None: every pose outside the workspace). Two batches of queries.
 
     ``H = S + hop d_s`` is where the last straight ``hop`` down the axis begins (``hop_m``, else
@@ -363,6 +380,8 @@ def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others:
         pan = np.concatenate([np.full(len(g[0]), g[1]) for g in groups])
         tilt = np.concatenate([np.full(len(g[0]), g[2]) for g in groups])
         gap = head.clearance(others, P, pan, tilt)
+        if sheet is not None:  # the target leaf itself: leaf_clearance_m counts as the final margin
+            gap = np.minimum(gap, head.points_clearance(sheet, P, pan, tilt) + (s.final_margin_m - s.leaf_clearance_m))
         # the rod: clear by clearance_m where the column map (whole plant) says so, else measured
         rod = np.full(len(P), s.clearance_m)
         slow = ~column.clear(P) if column is not None and s.clearance_m >= s.final_margin_m else np.ones(len(P), bool)
@@ -434,7 +453,8 @@ def _local_normal(pts: NDArray, at: NDArray, n: NDArray, radius_m: float) -> NDA
 
 
 def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, others: Occupancy | None,
-                   pan_hint: float, optic: float, top_z: float, *, margin_m: float = 0.003,
+                   pan_hint: float, optic: float, top_z: float, *, sheet: NDArray | None = None,
+                   margin_m: float = 0.003,
                    spread_m: float = 0.0025, keep: int = 4, max_points: int = 40):
     """Other targets on the leaf, best first: ``(point, locations, local normal)``, and the best
     clearance (metres) of any of them.
@@ -469,7 +489,11 @@ def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSetting
     d_all = np.concatenate(dirs)
     ang = np.array([facing_angles(d, pan_hint=pan_hint) for d in d_all])
     g = np.repeat(cands, nd, axis=0) + (s.sensor_gap_m + optic) * d_all
-    clear = s.head.pose_clearance(others, g, ang[:, 0], ang[:, 1] + math.pi, top_z=top_z).reshape(len(cands), nd)
+    clear = s.head.pose_clearance(others, g, ang[:, 0], ang[:, 1] + math.pi, top_z=top_z)
+    if sheet is not None:
+        clear = np.minimum(clear, s.head.points_clearance(sheet, g, ang[:, 0], ang[:, 1] + math.pi)
+                           + (s.final_margin_m - s.leaf_clearance_m))
+    clear = clear.reshape(len(cands), nd)
     best = clear.max(axis=1)
     score = np.minimum(best - s.final_margin_m, 0.004) + np.minimum(depth - margin_m - spread_m, 0.004)
     order = np.lexsort((np.linalg.norm(cands - c, axis=1), -score))
@@ -503,16 +527,17 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
     else:
         X = c[None]
     others = _exempt(occ, c, n, geom, s)
-    found = _sensor_axis(c, X, n, s, others, column, cnc_ok, pan_hint, optic, top_z)
+    sheet = _sheet(c, geom) if occ is not None else None
+    found = _sensor_axis(c, X, n, s, others, column, cnc_ok, pan_hint, optic, top_z, sheet)
     if found[0] is None and geom.outline is not None and len(geom.outline) >= 3:
         # ---- 1b. the target elsewhere on the leaf: where the head fits over its exposed part
-        elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z)
+        elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z, sheet=sheet)
         best = max(-math.inf if found[1] is None else found[1], best_elsewhere)
         for c2, X2, n2 in elsewhere:
             # five locations, closer together, then three, then the point alone: a tip that sticks
             # out from under the leaves above may hold fewer
             for X3 in (X2, c2 + 0.6 * (X2 - c2), X2[:3], X2[:1]):
-                again = _sensor_axis(c2, X3, n2, s, others, column, cnc_ok, pan_hint, optic, top_z)
+                again = _sensor_axis(c2, X3, n2, s, others, column, cnc_ok, pan_hint, optic, top_z, sheet)
                 if again[0] is not None:
                     break
                 best = max(best, -math.inf if again[1] is None else again[1])
@@ -901,9 +926,13 @@ def replan_moved_leaf(target: dict, shifts_m: ArrayLike, *, settings: PlannerSet
     ko = s.keepout
     pan_hint = (float(ko.azimuth(X[0])[0]) if ko.radial(X[0])[0] > 1e-6 else 0.0) + math.pi
     # the tolerance cone around the planned axis (within the tolerance of the leaf's normal there)
+    # the leaf's sheet where it is now: the scanned one moved by the mean shift, and the found locations
+    sheet = None
+    if occupancy is not None:
+        sheet = np.concatenate([_sheet(c0, geom) + float(np.mean(shifts[found])) * axis, X])
     res, _ = _sensor_axis(X[0], X, axis, s, others, None,
                           lambda g: workspace.contains(kinematics.cnc_position(np.atleast_2d(g))),
-                          pan_hint, optic, top_z)
+                          pan_hint, optic, top_z, sheet)
     if res is None:
         return None
     d_s, span, stilt, G, S, A, H = res

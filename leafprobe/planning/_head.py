@@ -106,6 +106,27 @@ class HeadModel:
             out[near] = exact
         return out
 
+    def points_clearance(self, points: ArrayLike, g: ArrayLike, pan: ArrayLike, tilt: ArrayLike, *,
+                         upper_m: float = 0.02) -> NDArray[np.float64]:
+        """Exact smallest surface gap (metres, capped at ``upper_m``) of the turning bodies at
+        gimbal centres ``g`` (N, 3) with world angles (N,) to a few exact points (M, 3) (the target
+        leaf's own sheet); ``upper_m`` where there are none. Costs N x M, for small M."""
+        g = np.atleast_2d(np.asarray(g, dtype=float))
+        q = np.asarray(points, dtype=float).reshape(-1, 3)
+        out = np.full(len(g), float(upper_m))
+        if not len(q) or not len(g):
+            return out
+        pan = np.broadcast_to(np.asarray(pan, dtype=float), (len(g),))
+        tilt = np.broadcast_to(np.asarray(tilt, dtype=float), (len(g),))
+        for a, b, r in self.capsules(g, pan, tilt):
+            ab = b - a
+            rel = q[None, :, :] - a[:, None, :]
+            t = np.clip(np.einsum("nmk,nk->nm", rel, ab) / np.maximum(np.einsum("nk,nk->n", ab, ab), 1e-18)[:, None],
+                        0.0, 1.0)
+            d = np.linalg.norm(rel - t[:, :, None] * ab[:, None, :], axis=2).min(axis=1) - r
+            out = np.minimum(out, d)
+        return out
+
     def rod_clearance(self, occ: Occupancy | None, g: ArrayLike, *, top_z: float,
                       upper_m: float = 0.05) -> NDArray[np.float64]:
         """Surface gap (metres, capped at ``upper_m``) of the mount rod from gimbal centres ``g``
