@@ -262,6 +262,7 @@ def run(args: list[str]) -> dict:
                        "planned": len(result["targets"]),
                        "unreachable": dict(Counter(u["reason"] for u in result["unreachable"])),
                        "unreachable_clearance_mm": [u.get("clearance_mm") for u in result["unreachable"]],
+                       "unreachable_detail": [[u["reason"], u.get("clearance_mm")] for u in result["unreachable"]],
                        "plan_stage_s_per_leaf": round(stage_s / max(1, len(ids)), 4),
                        "plan_core_s_per_leaf": round(core_s / max(1, len(ids)), 4),
                        "plan_core_cpu_s_per_leaf": round(core_cpu / max(1, len(ids)), 4),
@@ -311,6 +312,34 @@ def run(args: list[str]) -> dict:
                     c[k] += v
         return dict(c)
 
+    def by_kind() -> dict:
+        """Per plant kind: the share measured on the leaf, every miss by its reason, and the
+        planner's unreachable leaves with their closest clearances (mm): what limits each kind."""
+        out = {}
+        for kind in opts.kinds:
+            among = [r for r in rows if r["kind"] == kind]
+            row = {"eligible": sum(r["still"]["judge"]["eligible"] for r in among)}
+            for label in ("still", "moved"):
+                c: Counter = Counter()
+                for r in among:
+                    for k, v in r[label]["judge"].items():
+                        if k not in ("measured", "eligible", "bad_traces"):
+                            c[k] += v
+                row[f"measured_share_{label}"] = share(label, among)
+                row[f"misses_{label}"] = dict(c)
+            row["unreachable"] = dict(sum((Counter(r["unreachable"]) for r in among), Counter()))
+            detail: dict = {}
+            for r in among:
+                for reason, mm in r.get("unreachable_detail", []):
+                    detail.setdefault(reason, []).append(mm)
+            row["unreachable_clearance_mm"] = {k: sorted(v, key=lambda x: -math.inf if x is None else x)
+                                               for k, v in detail.items()}
+            row["collisions_still"] = sum(r["still"]["collisions"]["colliding_segments"] for r in among)
+            row["collisions_moved"] = sum(r["moved"]["collisions"]["colliding_segments"] for r in among)
+            row["plan_core_cpu_s_per_leaf"] = [r["plan_core_cpu_s_per_leaf"] for r in among if "error" not in r]
+            out[kind] = row
+        return out
+
     eligible = sum(r["still"]["judge"]["eligible"] for r in rows)
     ran = [r for r in rows if "error" not in r] or [{"plan_core_s_per_leaf": math.nan, "plan_core_cpu_s_per_leaf": math.nan,
                                                      "plan_stage_s_per_leaf": math.nan, "length_m": 0.0,
@@ -321,7 +350,7 @@ def run(args: list[str]) -> dict:
         # the same without the plants an upstream stage (scan, reconstruct, segment) failed on
         "measured_on_leaf_share_still_pipeline_ok": share("still", [r for r in rows if "error" not in r]),
         "measured_on_leaf_share_moved_pipeline_ok": share("moved", [r for r in rows if "error" not in r]),
-        "misses_still": misses("still"), "misses_moved": misses("moved"),
+        "misses_still": misses("still"), "misses_moved": misses("moved"), "by_kind": by_kind(),
         "unreachable_share_of_found": round(sum(sum(r["unreachable"].values()) for r in rows)
                                             / max(1, sum(r["found"] for r in rows)), 3),
         "unreachable_reasons": dict(sum((Counter(r["unreachable"]) for r in rows), Counter())),

@@ -69,8 +69,15 @@ REASONS = ("invalid_input", "invalid_normal", "below_plant", "outside_workspace"
 #: moves across.
 MIN_HOP_M = 0.002
 
-#: Photo directions whose clearances are queried together (the search stops at the first that works).
+#: Photo directions whose clearances are queried together after the normal alone (the search
+#: stops at the first that works).
 PHOTO_BATCH = 8
+
+#: How far beyond the final margin the sensor-pose clearances are measured (and ranked), metres.
+CLEARANCE_SPAN_M = 0.004
+
+#: Entry points whose legs are checked together, nearest first (the search stops at the first that works).
+ENTRY_BATCH = 10
 
 #: Sensor tilt (degrees) at which the cos² coupling of the sensor model loses 5 % of the signal.
 DEFAULT_TOLERANCE_DEG = math.degrees(math.acos(math.sqrt(0.95)))
@@ -177,7 +184,7 @@ class PlannerSettings:
     exempt_slab_m: float = 0.010
     exempt_pad_m: float = 0.006
     final_margin_m: float = 0.008
-    leaf_clearance_m: float = 0.0015
+    leaf_clearance_m: float = 0.0
     check_step_m: float = 0.005
     home_m: tuple[float, float, float] | None = (0.0, 0.0, 0.0)  # CNC position
     return_home: bool = True
@@ -373,20 +380,22 @@ def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others:
     """
     head = s.head
     dirs = cone_directions(n, s.tolerance_deg, rings=s.tolerance_rings, per_ring=s.tolerance_per_ring)
+    upper = s.final_margin_m + CLEARANCE_SPAN_M  # clearances are compared with the margin, ranked up to this
 
     def gaps_of(groups: list[tuple[NDArray, float, float]]) -> NDArray:
         """Smallest whole-head gap of each group of gimbal centres (at its angles)."""
         P = np.concatenate([g[0] for g in groups])
         pan = np.concatenate([np.full(len(g[0]), g[1]) for g in groups])
         tilt = np.concatenate([np.full(len(g[0]), g[2]) for g in groups])
-        gap = head.clearance(others, P, pan, tilt)
+        gap = head.clearance(others, P, pan, tilt, upper_m=upper)
         if sheet is not None:  # the target leaf itself: leaf_clearance_m counts as the final margin
             gap = np.minimum(gap, head.points_clearance(sheet, P, pan, tilt) + (s.final_margin_m - s.leaf_clearance_m))
-        # the rod: clear by clearance_m where the column map (whole plant) says so, else measured
-        rod = np.full(len(P), s.clearance_m)
-        slow = ~column.clear(P) if column is not None and s.clearance_m >= s.final_margin_m else np.ones(len(P), bool)
+        # the rod: clear by the final margin where the column map (whole plant, rod radius + final
+        # margin) says so, else measured
+        rod = np.full(len(P), s.final_margin_m)
+        slow = ~column.clear(P) if column is not None else np.ones(len(P), bool)
         if slow.any():
-            rod[slow] = head.rod_clearance(others, P[slow], top_z=top_z)
+            rod[slow] = head.rod_clearance(others, P[slow], top_z=top_z, upper_m=upper)
         return np.minimum.reduceat(np.minimum(gap, rod), np.cumsum([0] + [len(g[0]) for g in groups[:-1]]))
 
     # the poses at the locations, the hops and the last hop down the axis, for every axis; the
@@ -405,6 +414,16 @@ def _sensor_axis(c: NDArray, X: NDArray, n: NDArray, s: PlannerSettings, others:
     inside_ws = np.array([bool(np.all(cnc_ok(g[0]))) for g in at_groups])
     if not inside_ws.any():
         return None, None
+    # the common case first, alone: the axis nearest the normal with the configured hop, and the
+    # last piece straight down it (the answer of the full search below whenever that fits)
+    if inside_ws[0]:
+        d_s, span, stilt, G, S, H = poses[0]
+        A = H + s.sensor_lead_m * d_s
+        lead0 = (densify(np.stack([A, H]), s.check_step_m), span, stilt)
+        if np.all(cnc_ok(lead0[0])):
+            first = float(np.min(gaps_of([at_groups[0], lead0])))
+            if first >= s.final_margin_m:
+                return (d_s, span, stilt, G, S, A, H), first
     at_gap = gaps_of(at_groups)
     at_gap[~inside_ws] = -np.inf
     fit = np.flatnonzero(at_gap >= s.final_margin_m)
@@ -442,18 +461,46 @@ def _local_normal(pts: NDArray, at: NDArray, n: NDArray, radius_m: float) -> NDA
     from scipy.spatial import cKDTree
 
     out = np.repeat(n[None], len(at), axis=0)
-    tree = cKDTree(pts)
-    for k, nb in enumerate(tree.query_ball_point(at, radius_m)):
-        if len(nb) < 6:
-            continue
-        q = pts[nb] - pts[nb].mean(axis=0)
-        w = np.linalg.eigh(q.T @ q)[1][:, 0]
-        out[k] = w if w @ n >= 0 else -w
+    nbs = cKDTree(pts).query_ball_point(at, radius_m)
+    counts = np.array([len(nb) for nb in nbs])
+    ok = np.flatnonzero(counts >= 6)
+    if not len(ok):
+        return out
+    # the covariance of each neighbourhood from sums over the concatenated neighbour lists
+    idx = np.concatenate([nbs[k] for k in ok]).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(counts[ok])[:-1]])
+    q = pts[idx]
+    m = np.add.reduceat(q, start, axis=0) / counts[ok, None]
+    outer = np.add.reduceat(q[:, :, None] * q[:, None, :], start, axis=0) / counts[ok, None, None]
+    w = np.linalg.eigh(outer - m[:, :, None] * m[:, None, :])[1][:, :, 0]
+    w *= np.where(w @ n >= 0, 1.0, -1.0)[:, None]
+    out[ok] = w
     return out
+
+
+def _ring_directions(normals: NDArray, cone_deg: float, per_ring: int) -> NDArray:
+    """:func:`cone_directions` with one ring, for many unit normals (M, 3) at once: (M, 1 + per_ring, 3)."""
+    helper = np.where((np.abs(normals[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normals, e1)
+    a = math.radians(cone_deg)
+    phi = 2 * math.pi * (np.arange(per_ring) + 0.5) / per_ring
+    ring = (math.cos(a) * normals[:, None, :] + math.sin(a) * (np.cos(phi)[None, :, None] * e1[:, None, :]
+                                                              + np.sin(phi)[None, :, None] * e2[:, None, :]))
+    return np.concatenate([normals[:, None, :], ring], axis=1) if cone_deg > 0 else normals[:, None, :]
+
+
+def _facing_many(d: NDArray, pan_hint: float) -> tuple[NDArray, NDArray]:
+    """:func:`facing_angles` of many directions (N, 3): world pan and tilt (N,), radians."""
+    horizontal = np.hypot(d[:, 0], d[:, 1])
+    pan = np.where(horizontal > 1e-9, np.arctan2(-d[:, 1], -d[:, 0]), pan_hint)
+    return pan, np.arctan2(-d[:, 2], horizontal)
 
 
 def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, others: Occupancy | None,
                    pan_hint: float, optic: float, top_z: float, *, sheet: NDArray | None = None,
+                   column: ColumnMap | None = None,
                    margin_m: float = 0.003,
                    spread_m: float = 0.0025, keep: int = 4, max_points: int = 40):
     """Other targets on the leaf, best first: ``(point, locations, local normal)``, and the best
@@ -484,18 +531,24 @@ def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSetting
         return [], -math.inf
     nrm = _local_normal(geom.points, cands, n, 2.5 * spread_m + margin_m) if geom.points is not None and len(
         geom.points) else np.repeat(n[None], len(cands), axis=0)
-    dirs = [cone_directions(v, s.tolerance_deg, rings=1, per_ring=s.tolerance_per_ring) for v in nrm]
-    nd = len(dirs[0])
-    d_all = np.concatenate(dirs)
-    ang = np.array([facing_angles(d, pan_hint=pan_hint) for d in d_all])
+    dirs = _ring_directions(nrm, s.tolerance_deg, s.tolerance_per_ring)
+    nd = dirs.shape[1]
+    d_all = dirs.reshape(-1, 3)
+    pan, tilt = _facing_many(d_all, pan_hint)
+    tilt = tilt + math.pi
     g = np.repeat(cands, nd, axis=0) + (s.sensor_gap_m + optic) * d_all
-    clear = s.head.pose_clearance(others, g, ang[:, 0], ang[:, 1] + math.pi, top_z=top_z)
+    upper = s.final_margin_m + CLEARANCE_SPAN_M  # the score counts clearance up to 4 mm beyond the margin
+    clear = s.head.clearance(others, g, pan, tilt, upper_m=upper)
+    # the rod: measured where the column map (whole plant) does not find it clear by the final margin
+    slow = ~column.clear(g) if column is not None else np.ones(len(g), bool)
+    if slow.any():
+        clear[slow] = np.minimum(clear[slow], s.head.rod_clearance(others, g[slow], top_z=top_z, upper_m=upper))
     if sheet is not None:
-        clear = np.minimum(clear, s.head.points_clearance(sheet, g, ang[:, 0], ang[:, 1] + math.pi)
+        clear = np.minimum(clear, s.head.points_clearance(sheet, g, pan, tilt)
                            + (s.final_margin_m - s.leaf_clearance_m))
     clear = clear.reshape(len(cands), nd)
     best = clear.max(axis=1)
-    score = np.minimum(best - s.final_margin_m, 0.004) + np.minimum(depth - margin_m - spread_m, 0.004)
+    score = np.minimum(best - s.final_margin_m, CLEARANCE_SPAN_M) + np.minimum(depth - margin_m - spread_m, 0.004)
     order = np.lexsort((np.linalg.norm(cands - c, axis=1), -score))
     out: list[tuple[NDArray, NDArray, NDArray]] = []
     for k in order:
@@ -512,9 +565,13 @@ def _other_targets(c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSetting
 
 
 def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: PlannerSettings, ws: Workspace,
-              kin: HeadKinematics, occ: Occupancy | None, column: ColumnMap | None
+              kin: HeadKinematics, occ: Occupancy | None, column: ColumnMap | None,
+              final_column: ColumnMap | None = None
               ) -> LeafPlan | tuple[str, str, float | None]:
-    """Poses and approach for one leaf, or (reason, message, closest clearance in metres)."""
+    """Poses and approach for one leaf, or (reason, message, closest clearance in metres).
+
+    ``column`` holds the rod's clearance_m over the whole plant (travel), ``final_column`` its
+    final margin (sensor poses)."""
     ko = s.keepout
     head = s.head
     optic = kin.optic_offset_m
@@ -528,16 +585,17 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
         X = c[None]
     others = _exempt(occ, c, n, geom, s)
     sheet = _sheet(c, geom) if occ is not None else None
-    found = _sensor_axis(c, X, n, s, others, column, cnc_ok, pan_hint, optic, top_z, sheet)
+    found = _sensor_axis(c, X, n, s, others, final_column, cnc_ok, pan_hint, optic, top_z, sheet)
     if found[0] is None and geom.outline is not None and len(geom.outline) >= 3:
         # ---- 1b. the target elsewhere on the leaf: where the head fits over its exposed part
-        elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z, sheet=sheet)
+        elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z, sheet=sheet,
+                                                   column=final_column)
         best = max(-math.inf if found[1] is None else found[1], best_elsewhere)
         for c2, X2, n2 in elsewhere:
             # five locations, closer together, then three, then the point alone: a tip that sticks
             # out from under the leaves above may hold fewer
             for X3 in (X2, c2 + 0.6 * (X2 - c2), X2[:3], X2[:1]):
-                again = _sensor_axis(c2, X3, n2, s, others, column, cnc_ok, pan_hint, optic, top_z, sheet)
+                again = _sensor_axis(c2, X3, n2, s, others, final_column, cnc_ok, pan_hint, optic, top_z, sheet)
                 if again[0] is not None:
                     break
                 best = max(best, -math.inf if again[1] is None else again[1])
@@ -584,8 +642,8 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
     clears = np.full(len(photos), -np.inf)
     rod_ok = np.zeros(len(photos), dtype=bool)
     for k, (d, pg, ppan, ptilt, p2, q) in enumerate(photos):
-        if k % PHOTO_BATCH == 0:  # the next batch of photo directions, in one set of queries
-            sl = slice(k, k + PHOTO_BATCH)
+        if k == 0 or (k - 1) % PHOTO_BATCH == 0:  # the normal alone, then batches of directions
+            sl = slice(k, k + 1 if k == 0 else k + PHOTO_BATCH)
             cp = head.clearance(occ, np.concatenate(pts_all[sl]), np.concatenate(pan_all[sl]),
                                 np.concatenate(tilt_all[sl]))
             clears[sl] = np.minimum.reduceat(cp, np.cumsum([0] + sizes[sl][:-1]))
@@ -616,17 +674,24 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
                 column is not None and not np.all(column.clear(qp))):
             reasons.append("no_approach")
             continue
-        m1 = int(math.ceil(float(np.max(np.linalg.norm(E - q, axis=1))) / s.check_step_m)) + 1
-        t = np.linspace(0.0, 1.0, m1)
-        pts = (E[:, None, :] + t[None, :, None] * (q - E)[:, None, :]).reshape(-1, 3)
-        ok = head.clearance(occ, pts, ppan, ptilt).reshape(len(E), m1).min(axis=1) >= s.clearance_m
-        if column is not None:
-            ok &= column.clear(pts).reshape(len(E), m1).all(axis=1)
-        good = np.flatnonzero(ok)
-        if not len(good):
+        e = None
+        for e_batch in np.array_split(E, max(1, math.ceil(len(E) / ENTRY_BATCH))):  # the nearest first
+            m1 = int(math.ceil(float(np.max(np.linalg.norm(e_batch - q, axis=1))) / s.check_step_m)) + 1
+            t = np.linspace(0.0, 1.0, m1)
+            pts = (e_batch[:, None, :] + t[None, :, None] * (q - e_batch)[:, None, :]).reshape(-1, 3)
+            ok = np.ones(len(e_batch), dtype=bool)
+            if column is not None:
+                ok &= column.clear(pts).reshape(len(e_batch), m1).all(axis=1)
+            if ok.any():
+                keep = np.repeat(ok, m1)
+                ok[ok] = head.clearance(occ, pts[keep], ppan, ptilt).reshape(-1, m1).min(axis=1) >= s.clearance_m
+            good = np.flatnonzero(ok)
+            if len(good):
+                e = e_batch[good[0]]
+                break
+        if e is None:
             reasons.append("no_approach")
             continue
-        e = E[good[0]]
         w = _polyline(np.stack([e, q, pg]), s.waypoints)
         final = _polyline(np.stack([pg, A, H, S]), s.waypoints)
         locs = [] if geom.locations is None else [{"position": np.round(g, 6).tolist(), "pan": span, "tilt": stilt,
@@ -707,6 +772,7 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
     if len(geoms) != len(ids):
         raise ValueError(f"geometry has {len(geoms)} entries for {len(ids)} leaves")
     column = ColumnMap(occupancy, s.head.mount_radius_m + s.clearance_m) if occupancy is not None else None
+    final_column = ColumnMap(occupancy, s.head.mount_radius_m + s.final_margin_m) if occupancy is not None else None
     unreachable: list[dict] = []
     plans: list[LeafPlan] = []
     for lid, c, nrm, geom in zip(ids, C, N, geoms):
@@ -730,7 +796,7 @@ def plan_leaves(leaf_ids: Sequence[int], centroids: ArrayLike, normals: ArrayLik
                                 "message": f"leaf {lid}: centroid {np.round(c, 3).tolist()} m lies outside "
                                 "the CNC workspace"})
             continue
-        res = _plan_one(lid, c, n, geom or LeafGeometry(), s, workspace, kinematics, occupancy, column)
+        res = _plan_one(lid, c, n, geom or LeafGeometry(), s, workspace, kinematics, occupancy, column, final_column)
         if isinstance(res, tuple):
             unreachable.append({"leaf_id": lid, "reason": res[0], "message": f"leaf {lid}: {res[1]}",
                                 "clearance_mm": None if res[2] is None else round(res[2] * 1000.0, 2)})
