@@ -590,7 +590,9 @@ def _plan_one(leaf_id: int, c: NDArray, n: NDArray, geom: LeafGeometry, s: Plann
         # ---- 1b. the target elsewhere on the leaf: where the head fits over its exposed part
         elsewhere, best_elsewhere = _other_targets(c, n, geom, s, others, pan_hint, optic, top_z, sheet=sheet,
                                                    column=final_column)
-        best = max(-math.inf if found[1] is None else found[1], best_elsewhere)
+        # the closest complete clearance (poses, hops and last piece); a candidate's pose alone
+        # counts only when none kept the margin there
+        best = max(-math.inf if found[1] is None else found[1], -math.inf if elsewhere else best_elsewhere)
         for c2, X2, n2 in elsewhere:
             # five locations, closer together, then three, then the point alone: a tip that sticks
             # out from under the leaves above may hold fewer
