@@ -152,7 +152,7 @@ def _probe_on_twin(tmp: str) -> dict:
         "rig": {"intrinsics": {"width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625,
                                "cy": 153.625}}})
     path = make_test_scan(Path(tmp), "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), cfg.plan, cfg.rig, leaves_from="ground_truth")
+    plan(open_scan(path), cfg, leaves_from="ground_truth")
     r = run_probe(path, cfg)
     return {"decisions": r["decisions"], "traces": r["traces"], "overhead_s_mean": r["overhead_s_mean"],
             "overhead_s_max": r["overhead_s_max"], "stop_reason": r["stop_reason"]}

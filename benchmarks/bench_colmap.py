@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafprobe.config import KinematicsConfig, RigConfig
+from leafprobe.config import Config, KinematicsConfig, RigConfig
 from leafprobe.perception._calibrate import calibrate, pose_differences, scan_views
 from leafprobe.perception._colmap import colmap_cameras
 from leafprobe.perception._poses import robot_cameras
@@ -84,7 +84,7 @@ def run(args: list[str]) -> dict:
         scan29 = import_scan(DATA / "chenopodium-20250729", db, "chenopodium-20250729")
         base = RigConfig()
         t = time.perf_counter()
-        cal = calibrate(scan29, base, workdir=work("chenopodium-20250729"), reuse=cache is not None,
+        cal = calibrate(scan29, Config(rig=base), workdir=work("chenopodium-20250729"), reuse=cache is not None,
                         max_image_size=opts.max_image_size)
         wall = time.perf_counter() - t
         res = cal.colmap

@@ -132,6 +132,7 @@ def _run_recon(opts) -> dict:
     import tempfile
     from pathlib import Path
 
+    from leafprobe.artifacts import read_plan
     from leafprobe.config import Config
     from leafprobe.perception._reconstruct import reconstruct
     from leafprobe.perception._segment import segment
@@ -148,11 +149,12 @@ def _run_recon(opts) -> dict:
             kind = opts.kinds[k % len(opts.kinds)]
             path = make_test_scan(root / f"{kind}{seed}", kind, seed, leaves=opts.leaves, scale=0.5)
             scan = open_scan(path)
-            reconstruct(scan, cfg.reconstruct, cfg.rig)
-            segment(scan, cfg.segment)
+            reconstruct(scan, cfg)
+            segment(scan, cfg)
             t0, c0 = time.perf_counter(), time.process_time()
-            result = plan(scan, cfg.plan, cfg.rig)
+            plan(scan, cfg)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            result = read_plan(scan).model_dump(mode="json", by_alias=True)
             ids, C, N = read_leaves(scan)
             _, _, truth = _twin(kind, seed, opts.leaves)
             s = cfg.plan

@@ -186,15 +186,15 @@ def _plant(kind: str, seed: int, leaves: int, root: Path, views: int):
     cfg = Config()
     path = make_test_scan(root / f"{kind}{seed}", kind, seed, leaves=leaves, scale=0.5, views=views)
     scan = open_scan(path)
-    reconstruct(scan, cfg.reconstruct, cfg.rig)
-    segment(scan, cfg.segment)
+    reconstruct(scan, cfg)
+    segment(scan, cfg)
     return path, leaves
 
 
 def run(args: list[str]) -> dict:
     from leafprobe.acquisition import run_probe
     from leafprobe.config import Config
-    from leafprobe.artifacts import read_leaves as read_leaves_json
+    from leafprobe.artifacts import read_leaves as read_leaves_json, read_plan
     from leafprobe.planning import PlannerSettings, count_collisions, plan, plan_leaves, plan_paper
     from leafprobe.planning._paths import polyline_length
     from leafprobe.planning._plan import read_leaf_geometry, read_leaves, read_occupancy
@@ -238,8 +238,9 @@ def run(args: list[str]) -> dict:
                 scan = open_scan(path)
                 cfg = Config.model_validate({"rig": {"intrinsics": intr}, "probe": {"settle_s": 0}, "plan": plan_over})
                 t0 = time.perf_counter()
-                result = plan(scan, cfg.plan, cfg.rig)
+                plan(scan, cfg)
                 stage_s = time.perf_counter() - t0
+                result = read_plan(scan).model_dump(mode="json", by_alias=True)
                 ids, C, N = read_leaves(scan)
                 geo = read_leaf_geometry(scan)
                 occ, _, _ = read_occupancy(scan, cell_m=cfg.plan.occupancy_cell_m)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafprobe.config import IntrinsicsConfig, KinematicsConfig, ReconstructParams, RigConfig, load_config
+from leafprobe.config import Config, IntrinsicsConfig, KinematicsConfig, ReconstructParams, RigConfig, load_config
 from leafprobe.io import decode_point_cloud
 from leafprobe.perception import reconstruct
 from leafprobe.perception._calibrate import fit_kinematics
@@ -182,14 +182,14 @@ def run(args: list[str]) -> dict:
             ref_scan = open_scan(_copy(name, tmp, "reference"))
             with ref_scan.write_fileset(CAMERAS) as fs:
                 fs.write_raw(CAMERAS_NAME, (TESTDATA / CAMERAS_OF[name]).read_bytes(), "json")
-            ref_summary = reconstruct(ref_scan, params, poses="cameras").to_dict()
+            ref_summary = reconstruct(ref_scan, Config(reconstruct=params), rig_from="scan", poses="cameras").to_dict()
             ref = _cloud(ref_scan)
             entry: dict = {"rig": rig_source, "reference_points": len(ref),
                            "reference_fit_score": ref_summary["fit"]["score"]}
             for label, r in [("as_is", rig)] + ([] if opts.no_perturbed else [("perturbed", perturbed(rig))]):
                 scan = open_scan(_copy(name, tmp, label))
                 t0, c0 = time.perf_counter(), time.process_time()
-                s = reconstruct(scan, params, r, poses="robot").to_dict()
+                s = reconstruct(scan, Config(reconstruct=params, rig=r), poses="robot").to_dict()
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 pts = _cloud(scan)
                 m1, m2, _ = compare(pts, ref)

@@ -36,7 +36,7 @@ def _cloud(scan) -> np.ndarray:
 
 
 def _real(a, tmp: Path) -> dict:
-    from leafprobe.config import ReconstructParams, load_config
+    from leafprobe.config import Config, ReconstructParams, load_config
     from leafprobe.perception import reconstruct
     from leafprobe.perception._pointcloud import cloud_surface_distances
     from leafprobe.perception._reconstruct import CAMERAS_NAME
@@ -51,14 +51,14 @@ def _real(a, tmp: Path) -> dict:
     rig = load_config(a.rig).rig
     params = ReconstructParams(voxel_mm=a.voxel_mm)
     t = time.perf_counter()
-    robot = reconstruct(scan, params, rig, poses="robot").to_dict()
+    robot = reconstruct(scan, Config(reconstruct=params, rig=rig), poses="robot").to_dict()
     wall = time.perf_counter() - t
     robot_cloud = _cloud(scan)
-    tuned = reconstruct(scan, params.model_copy(update={"tolerance": 8, "dilation_px": 4}), rig, poses="robot").to_dict()
+    tuned = reconstruct(scan, Config(reconstruct=params.model_copy(update={"tolerance": 8, "dilation_px": 4}), rig=rig), poses="robot").to_dict()
     tuned_cloud = _cloud(scan)
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (ROOT / "tests/perception/data/chenopodium_cameras.json").read_bytes(), "json")
-    sfm = reconstruct(scan, params, poses="cameras").to_dict()
+    sfm = reconstruct(scan, Config(reconstruct=params), rig_from="scan", poses="cameras").to_dict()
     sfm_cloud = _cloud(scan)
     d1, d2 = cloud_surface_distances(robot_cloud, sfm_cloud)
     t1, t2 = cloud_surface_distances(tuned_cloud, sfm_cloud)
@@ -77,7 +77,7 @@ def _real(a, tmp: Path) -> dict:
 def _sim(a, tmp: Path) -> dict:
     from plyfile import PlyData
 
-    from leafprobe.config import ReconstructParams
+    from leafprobe.config import Config, ReconstructParams
     from leafprobe.perception import reconstruct
     from leafprobe.perception._pointcloud import cloud_surface_distances, sample_surface
     from leafprobe.store import open_scan
@@ -89,7 +89,7 @@ def _sim(a, tmp: Path) -> dict:
         path = make_test_scan(tmp / f"sim{seed}", a.plant, seed, scale=a.scale)
         t_scan = time.perf_counter() - t
         scan = open_scan(path)
-        summary = reconstruct(scan, ReconstructParams(voxel_mm=a.voxel_mm)).to_dict()
+        summary = reconstruct(scan, Config(reconstruct=ReconstructParams(voxel_mm=a.voxel_mm)), rig_from="scan").to_dict()
         mesh = PlyData.read(io.BytesIO(scan.get_fileset("ground_truth").get_file("mesh").read_raw()))
         v = np.stack([mesh["vertex"][k] for k in "xyz"], axis=1) / 1000.0
         faces = np.stack(mesh["face"]["vertex_indices"])

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafprobe.config import ReconstructParams, SegmentParams
+from leafprobe.config import Config, ReconstructParams, SegmentParams
 from leafprobe.artifacts import read_leaves
 from leafprobe.perception._evaluate import match_leaves, target_mask_support
 from leafprobe.perception._reconstruct import CAMERAS_NAME, reconstruct
@@ -100,9 +100,9 @@ def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, m
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, cameras.read_bytes(), "json")
     t = time.perf_counter()
-    rec = reconstruct(scan, ReconstructParams(image_scale=image_scale), poses="cameras")
+    rec = reconstruct(scan, Config(reconstruct=ReconstructParams(image_scale=image_scale)), rig_from="scan", poses="cameras")
     t_rec = time.perf_counter() - t
-    summary = segment(scan, params)
+    summary = segment(scan, Config(segment=params))
     found = read_leaves(scan).model_dump()["leaves"]
     # the labels hold every leaf of >= min_area; a smaller found leaf may be a real unlabelled one
     big = [leaf for leaf in found if leaf["area_m2"] >= min_area_m2]
@@ -116,8 +116,8 @@ def real_scan(name: str, workdir: Path, *, image_scale: float, match_m: float, m
         "centroid_error_mm_max": m["centroid_error_mm_max"],
         "target_in_mask_share_min": min(shares) if shares else None,
         "targets_in_mask_ge_90pct": sum(1 for s in shares if s >= 0.9), "targets": len(found),
-        "flagged": summary["flagged"], "points": summary["points"], "reconstruct_s": t_rec,
-        "segment_s": summary["seconds"], "reconstruct_points": rec.points,
+        "flagged": summary.flagged, "points": summary.points, "reconstruct_s": t_rec,
+        "segment_s": summary.seconds, "reconstruct_points": rec.points,
         "scan_path": str(dest),
     }
 

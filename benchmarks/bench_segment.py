@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from leafprobe.config import ReconstructParams, SegmentParams
+from leafprobe.config import Config, SegmentParams
 from leafprobe.io import read_point_cloud
 from leafprobe.perception._evaluate import evaluate, match_leaves
 from leafprobe.perception._reconstruct import reconstruct
@@ -79,7 +79,7 @@ def _plant(workdir: Path, kind: str, seed: int, scale: float) -> tuple[object, d
         if kind in VARIED_KINDS:  # camera-pose error: carve from the true cameras (see docstring)
             write_true_cameras(open_scan(path))
             poses = "cameras"
-        reconstruct(open_scan(path), ReconstructParams(), poses=poses)
+        reconstruct(open_scan(path), Config(), rig_from="scan", poses=poses)
         times["reconstruct_s"] = time.perf_counter() - t
     return open_scan(path), times
 
@@ -256,13 +256,13 @@ def run(args: list[str]) -> dict:
         rows = []
         for seed in a.seeds:
             scan, times = _plant(workdir, kind, seed, a.scale)
-            summary = segment(scan, SegmentParams())
-            seg_times.append(summary["seconds"])
+            summary = segment(scan, Config())
+            seg_times.append(summary.seconds)
             r = evaluate(scan, min_area_cm2=_MIN_AREA_CM2.get(kind, a.min_area_cm2))
             r.update(times)
             rows.append(r)
             clouds.append(read_point_cloud(scan.get_fileset(POINTCLOUD).get_file("PointCloud"))["points"])
-            print(f"  {kind} {seed}: {summary['points']} points, {r['leaves_found']} found / "
+            print(f"  {kind} {seed}: {summary.points} points, {r['leaves_found']} found / "
                   f"{r['leaves_true']} true, f1 {r['f1']:.3f}, centroid median "
                   f"{r['centroid_error_mm_median']}, normal median {r['normal_error_deg_median']}", flush=True)
         out[kind] = {"min_area_cm2": _MIN_AREA_CM2.get(kind, a.min_area_cm2), **_pooled(rows)}

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 from leafprobe.config import Config
 from leafprobe.errors import InputDataError
-from leafprobe.artifacts import PlanSummary, read_analysis, read_plan, read_trace_metadata, read_true_leaves
+from leafprobe.artifacts import read_analysis, read_trace_metadata, read_true_leaves
 from leafprobe.store import (ANALYSIS, CAMERAS, GROUND_TRUTH, IMAGES, LEAVES, MASKS, MEASUREMENTS, PLAN,
                              POINTCLOUD, open_scan)
 
@@ -188,7 +188,8 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
         logger.info("%s: %s, skipped", stage, status)
         return {"stage": stage, "status": "skipped", "reason": status, "seconds": 0.0}
     if stage == "scan":
-        summary = acquire_scan(scan_path, config, progress=progress, **(scan_options or {}))
+        summary = acquire_scan(scan_path, config, progress=progress,
+                               **(scan_options or {})).model_dump(mode="json", exclude_none=True)
         scan = open_scan(scan_path)
     else:
         if scan is None:
@@ -199,16 +200,15 @@ def run_stage(scan_path: str | Path, stage: str, config: Config, *, force: bool 
             raise InputDataError(f"scan '{scan.id}' has no fileset '{missing[0]}'; run "
                                  f"`leafprobe run {scan_path} --from {before}` (or `leafprobe {before}`) first")
         if stage == "reconstruct":
-            summary = reconstruct(scan, config.reconstruct, config.rig, progress=progress).to_dict()
+            summary = reconstruct(scan, config, progress=progress).to_dict()
         elif stage == "segment":
-            summary = segment(scan, config.segment, progress=progress)
+            summary = segment(scan, config, progress=progress).model_dump(mode="json")
         elif stage == "plan":
-            plan(scan, config.plan, config.rig, plot=True, progress=progress)
-            summary = PlanSummary.of(read_plan(scan)).model_dump()
+            summary = plan(scan, config, plot=True, progress=progress).model_dump()
         elif stage == "probe":
             summary = run_probe(scan_path, config, fresh=force and status != "missing", progress=progress)
         else:
-            summary = analyze(scan, config.analyze, progress=progress)
+            summary = analyze(scan, config, progress=progress).model_dump(mode="json")
     records = dict(scan.get_metadata(PROVENANCE_KEY) or {})
     records[stage] = _provenance(scan, st, config, None if st.robot else inputs)  # the probe may re-plan
     scan.set_metadata(PROVENANCE_KEY, records)

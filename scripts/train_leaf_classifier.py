@@ -33,7 +33,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from leafprobe.config import ReconstructParams, SegmentParams  # noqa: E402
+from leafprobe.config import Config, SegmentParams  # noqa: E402
 from leafprobe.perception._evaluate import ground_truth_point_leaf  # noqa: E402
 from leafprobe.perception._features import compute_features  # noqa: E402
 from leafprobe.perception._leafstem import DEFAULT_MODEL, train_leaf_classifier  # noqa: E402
@@ -71,7 +71,7 @@ def clouds_from_sim(kinds, seeds, workdir: Path, scale: float):
             t = time.time()
             scan = open_scan(make_test_scan(workdir, kind, seed, scale=scale, variation=True))
             write_true_cameras(scan)
-            reconstruct(scan, ReconstructParams(), poses="cameras")
+            reconstruct(scan, Config(), rig_from="scan", poses="cameras")
             print(f"  {kind} seed {seed}: scanned and reconstructed in {time.time() - t:.0f} s", flush=True)
             yield from clouds_from_scans([scan.path])
 

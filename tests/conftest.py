@@ -81,7 +81,7 @@ def sim_reconstructed_scan(tmp_path_factory, sim_scan) -> Path:
     import json
     import shutil
 
-    from leafprobe.config import ReconstructParams
+    from leafprobe.config import Config, ReconstructParams
     from leafprobe.perception import reconstruct
     from leafprobe.store import open_scan
 
@@ -89,7 +89,7 @@ def sim_reconstructed_scan(tmp_path_factory, sim_scan) -> Path:
     (db / "romidb").touch()
     dst = db / sim_scan.name
     shutil.copytree(sim_scan, dst)
-    summary = reconstruct(open_scan(dst), ReconstructParams(voxel_mm=1.0)).to_dict()
+    summary = reconstruct(open_scan(dst), Config(reconstruct=ReconstructParams(voxel_mm=1.0)), rig_from="scan").to_dict()
     (db.parent / f"{db.name}-summary.json").write_text(json.dumps(summary))
     return dst
 
@@ -101,7 +101,7 @@ def sim_segmented_scan(tmp_path_factory, sim_reconstructed_scan) -> Path:
     scan folder; READ-ONLY: copy it before writing into it."""
     import shutil
 
-    from leafprobe.config import SegmentParams
+    from leafprobe.config import Config
     from leafprobe.perception import segment
     from leafprobe.store import open_scan
 
@@ -109,5 +109,5 @@ def sim_segmented_scan(tmp_path_factory, sim_reconstructed_scan) -> Path:
     (db / "romidb").touch()
     dst = db / sim_reconstructed_scan.name
     shutil.copytree(sim_reconstructed_scan, dst)
-    segment(open_scan(dst), SegmentParams())
+    segment(open_scan(dst), Config())
     return dst

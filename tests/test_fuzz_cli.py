@@ -64,12 +64,12 @@ def base(tmp_path_factory):
     root = tmp_path_factory.mktemp("fuzz")
     path = make_test_scan(root, "pilea", 0, views=8, scale=0.25)
     scan = open_scan(path)
-    reconstruct(scan, CFG.reconstruct)
-    segment(scan, CFG.segment)
-    plan(scan, CFG.plan, CFG.rig, leaves_from="ground_truth")
+    reconstruct(scan, CFG, rig_from="scan")
+    segment(scan, CFG)
+    plan(scan, CFG, leaves_from="ground_truth")
     leaf = read_plan(scan).targets[0].leaf_id
     run_probe(path, CFG, leaves=[leaf])
-    analyze(scan, CFG.analyze)
+    analyze(scan, CFG)
     trace = next(f for f in scan.get_fileset("measurements").list_files() if "_loc" in f)
     return path, leaf, trace
 

@@ -52,7 +52,7 @@ def small_scan(tmp_path_factory):
     root = tmp_path_factory.mktemp("locks")
     path = make_test_scan(root, "pilea", 0, views=8, scale=0.25)
     cfg = Config.model_validate({**QUARTER, "probe": {"locations": 2, "settle_s": 0.0}})
-    plan(open_scan(path), cfg.plan, cfg.rig, leaves_from="ground_truth")
+    plan(open_scan(path), cfg, leaves_from="ground_truth")
     (root / "cfg.toml").write_text(_toml({**QUARTER, "probe": {"locations": 2, "settle_s": 0.0}}))
     return path, root / "cfg.toml"
 
@@ -197,10 +197,10 @@ def test_every_stage_runner_takes_its_lock(scan_copy, stage_name):
     scan_path, _ = scan_copy
     cfg = Config.model_validate(QUARTER)
     runners = {
-        "reconstruct": lambda s: reconstruct(s, cfg.reconstruct),
-        "segment": lambda s: segment(s, cfg.segment),
-        "plan": lambda s: plan(s, cfg.plan, cfg.rig),
-        "analyze": lambda s: analyze(s, cfg.analyze),
+        "reconstruct": lambda s: reconstruct(s, cfg, rig_from="scan"),
+        "segment": lambda s: segment(s, cfg),
+        "plan": lambda s: plan(s, cfg),
+        "analyze": lambda s: analyze(s, cfg),
         "probe": lambda s: probe(s, None, kinematics=None, protocol=None),
     }
     before = (scan_path / "files.json").read_bytes()

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from leafprobe.geometry import HeadKinematics, aim_angles, shortest_delta
-from leafprobe.artifacts import (ScanRecord, TrueCamerasFile, TrueLeavesFile, jsonable, scan_record_metadata,
+from leafprobe.artifacts import (ScanRecord, ScanSummary, TrueCamerasFile, TrueLeavesFile, jsonable, scan_record_metadata,
                                  write_scan_record, write_true_cameras, write_true_leaves)
 from leafprobe.config import KinematicsConfig
 from leafprobe.devices.factory import SimPlant, open_rig
@@ -369,14 +369,14 @@ def acquire_scan(
     scan_path: "str | Path",
     config: "Config",
     *,
+    progress: Callable[[int, int], None] | None = None,
     plant: str | None = None,
     seed: int = 0,
     leaves: int | None = None,
     views: int | None = None,
     scale: float = 1.0,
-    progress: Callable[[int, int], None] | None = None,
     variation: bool | None = None,
-) -> dict:
+) -> ScanSummary:
     """Create scan ``DB/SCAN_ID`` and acquire it on the configured rig (what ``leafprobe scan`` does).
 
     On a rig whose camera is simulated, a digital twin of a generated plant (``plant``, default
@@ -408,9 +408,7 @@ def acquire_scan(
 
     Returns
     -------
-    dict
-        ``scan`` (path), ``views``, ``seconds``, ``rig_seconds``, ``path_m``, ``width``,
-        ``height``, ``simulated``, and for a simulated scan ``plant``, ``seed``, ``leaves``.
+    ScanSummary
 
     Raises
     ------
@@ -485,17 +483,8 @@ def acquire_scan(
                 with contextlib.suppress(OSError):
                     db_dir.rmdir()
         raise
-    out = {
-        "scan": str(scan.path),
-        "views": result.views,
-        "seconds": round(result.seconds, 3),
-        "rig_seconds": round(result.rig_seconds, 3),
-        "path_m": round(result.path_m, 4),
-        "width": rig.camera.intrinsics.width,
-        "height": rig.camera.intrinsics.height,
-        "simulated": twin is not None,
-        "replaced_unfinished": replaced,
-    }
-    if twin is not None:
-        out.update({"plant": kind, "seed": int(seed), "leaves": len(twin.plant.leaves)})
-    return out
+    sim = {"plant": kind, "seed": int(seed), "leaves": len(twin.plant.leaves)} if twin is not None else {}
+    return ScanSummary(scan=str(scan.path), views=result.views, seconds=round(result.seconds, 3),
+                       rig_seconds=round(result.rig_seconds, 3), path_m=round(result.path_m, 4),
+                       width=rig.camera.intrinsics.width, height=rig.camera.intrinsics.height,
+                       simulated=twin is not None, replaced_unfinished=replaced, **sim)

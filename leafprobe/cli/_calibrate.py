@@ -42,7 +42,7 @@ def calibrate_cmd(
     cfg = get_config(config)
     s = open_scan(scan)
     with progress_bar("colmap", enabled=not json_) as tick:
-        result = calibrate(s, cfg.rig, camera_model=camera_model.upper(), max_residual_m=max_residual_mm / 1000.0,
+        result = calibrate(s, cfg, camera_model=camera_model.upper(), max_residual_m=max_residual_mm / 1000.0,
                            workdir=workdir, reuse=workdir is not None, progress=tick,
                            max_image_size=max_image_size)
     sm = result.summary

@@ -30,18 +30,17 @@ def analyze_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = 
     cfg = get_config(config)
     sc = open_scan(scan)
     with progress_bar("analyze", enabled=not json_) as progress:
-        summary = analyze(sc, cfg.analyze, progress=progress)
+        summary = analyze(sc, cfg, progress=progress)
     if json_:
-        emit_json(summary)
+        emit_json(summary.model_dump(mode="json"))
         return
-    dist = summary["plant"]["distribution"]
-    typer.echo(f"{summary['measurements']} traces ({summary['failed']} failed), "
-               f"{len(summary['leaves'])} leaves -> {sc.path / 'analysis' / 'analysis.json'}")
-    for lf in summary["leaves"]:
-        sr = lf["stress_ratio"]
-        typer.echo(f"  leaf {lf['leaf_id']}: n={lf['n']} stress_ratio={_fmt(sr)}")
-    typer.echo(f"plant stress_ratio mean={_fmt(dist['mean'])} cv={_fmt(dist['cv'])}; "
-               f"outliers: {[o['leaf_id'] for o in summary['plant']['outliers']]}")
+    dist = summary.plant.distribution
+    typer.echo(f"{summary.measurements} traces ({summary.failed} failed), "
+               f"{len(summary.leaves)} leaves -> {sc.path / 'analysis' / 'analysis.json'}")
+    for lf in summary.leaves:
+        typer.echo(f"  leaf {lf.leaf_id}: n={lf.n} stress_ratio={_fmt(lf.stress_ratio)}")
+    typer.echo(f"plant stress_ratio mean={_fmt(dist.mean)} cv={_fmt(dist.cv)}; "
+               f"outliers: {[o.leaf_id for o in summary.plant.outliers]}")
 
 
 @trace_app.command("simulate")

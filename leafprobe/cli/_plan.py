@@ -29,13 +29,11 @@ def plan_cmd(
     json_: JsonOption = False,
 ) -> None:  # numpydoc ignore=PR01
     """Plan photo and sensor poses for every leaf and the collision-free moves between them."""
-    from leafprobe.artifacts import PlanSummary, read_plan
     from leafprobe.planning import plan
 
     cfg = get_config(config)
     s = open_scan(scan)
-    plan(s, cfg.plan, cfg.rig, order=order.value, plot=plot, leaves_from=leaves_from)
-    summary = PlanSummary.of(read_plan(s))
+    summary = plan(s, cfg, order=order.value, plot=plot, leaves_from=leaves_from)
     if json_:
         emit_json({"scan": str(s.path), **summary.model_dump()})
         return

@@ -46,7 +46,8 @@ def reconstruct_cmd(
     explicit = config is not None or Path(DEFAULT_CONFIG_NAME).is_file()
     s = open_scan(scan)
     with progress_bar(f"reconstruct {s.id}", enabled=not json_) as tick:
-        summary = reconstruct(s, params, cfg.rig if explicit else None, poses=poses, progress=tick).to_dict()
+        summary = reconstruct(s, cfg.model_copy(update={"reconstruct": params}), poses=poses,
+                              rig_from="config" if explicit else "scan", progress=tick).to_dict()
     if json_:
         emit_json(summary)
         return

@@ -28,10 +28,10 @@ def scan(
     cfg = get_config(config)
     with progress_bar("scan", enabled=not json_) as progress:
         out = acquire_scan(scan, cfg, plant=plant, seed=seed, leaves=leaves, views=views, progress=progress)
-    if out.get("replaced_unfinished"):
+    if out.replaced_unfinished:
         typer.echo(f"note: replaced the unfinished scan '{scan.name}' left by an interrupted `leafprobe scan`", err=True)
     if json_:
-        emit_json(out)
+        emit_json(out.model_dump(mode="json", exclude_none=True))
     else:
-        what = f"{out['plant']} seed {out['seed']}, {out['leaves']} leaves, " if out["simulated"] else ""
-        typer.echo(f"scanned {out['scan']}: {what}{out['views']} views in {out['seconds']:.1f} s")
+        what = f"{out.plant} seed {out.seed}, {out.leaves} leaves, " if out.simulated else ""
+        typer.echo(f"scanned {out.scan}: {what}{out.views} views in {out.seconds:.1f} s")

@@ -18,15 +18,15 @@ def segment_cmd(scan: ScanArg, config: ConfigOption = None, json_: JsonOption = 
     cfg = get_config(config)
     s = open_scan(scan)
     with progress_bar("segment", enabled=not json_) as tick:
-        summary = segment(s, cfg.segment, progress=tick)
+        summary = segment(s, cfg, progress=tick)
     if json_:
-        emit_json({"scan": str(s.path), **summary})
+        emit_json({"scan": str(s.path), **summary.model_dump(mode="json")})
         return
     from leafprobe.artifacts import read_leaves
 
     leaves = read_leaves(s).leaves
-    typer.echo(f"{summary['leaves']} leaves in {summary['points']} points ({summary['seconds']:.1f} s)")
-    for w in summary["warnings"]:
+    typer.echo(f"{summary.leaves} leaves in {summary.points} points ({summary.seconds:.1f} s)")
+    for w in summary.warnings:
         typer.echo(f"warning: {w}", err=True)
     for leaf in leaves:
         c = [round(v * 1000, 1) for v in leaf.centroid_m]

@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from leafprobe.artifacts import AnalysisFile, jsonable, read_trace_metadata, write_analysis
+from leafprobe.artifacts import AnalysisFile, AnalyzeSummary, jsonable, read_trace_metadata, write_analysis
 from leafprobe.errors import FilesetMissingError, InputDataError, ProtocolError, TraceError
 from leafprobe.fluorescence import _parameters as P
 from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant, flag_unfinished_probes
@@ -33,7 +33,7 @@ from leafprobe.fluorescence._protocols import FluorescenceProtocol, Window, buil
 from leafprobe.fluorescence._stress import stress_ratio
 from leafprobe.fluorescence._trace import SATURATION_COUNTS, Trace
 from leafprobe.store import ANALYSIS, MEASUREMENTS, stage
-from leafprobe.config import AnalyzeParams
+from leafprobe.config import Config
 
 logger = logging.getLogger(__name__)
 
@@ -445,7 +445,7 @@ def _fit_models(x: np.ndarray, y: np.ndarray, models: tuple[str, ...] | list[str
 
 # ------------------------------------------------------------------------------- stage runner
 @stage("analyze")
-def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], None] | None = None) -> dict:
+def analyze(scan: Any, config: Config, *, progress: Callable[[int, int], None] | None = None) -> AnalyzeSummary:
     """The ``analyze`` stage: analyse every trace of ``measurements``, write ``analysis.json``.
 
     Parameters
@@ -453,24 +453,22 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     scan : leafprobe.store.Scan
         The scan; it must hold a ``measurements`` fileset with trace files
         ``leaf<ID>_loc<K>`` (see ``docs/architecture.md``).
-    params : leafprobe.config.AnalyzeParams, optional
-        Analysis settings (default: the defaults).
+    config : leafprobe.config.Config
+        The effective configuration; its ``[analyze]`` section is used.
     progress : callable(done, total), optional
         Called after each trace.
 
     Returns
     -------
-    dict
-        The summary also printed by ``leafprobe analyze --json``: ``scan``, ``measurements``,
-        ``failed``, ``leaves``, ``plant`` (stress-ratio distribution and heterogeneity).
+    AnalyzeSummary
+        Also printed by ``leafprobe analyze --json``.
 
     Raises
     ------
     FilesetMissingError
         No ``measurements`` fileset (run ``leafprobe probe`` first), or it holds no trace file.
     """
-
-    params = params or AnalyzeParams()
+    params = config.analyze
     if not scan.has_fileset(MEASUREMENTS):
         raise FilesetMissingError(
             f"scan '{scan.id}' has no fileset '{MEASUREMENTS}'; run `leafprobe probe {scan.path}` first"
@@ -529,12 +527,5 @@ def analyze(scan: Any, params: Any = None, *, progress: Callable[[int, int], Non
     analysis = AnalysisFile.model_validate(jsonable(doc))
     with scan.write_fileset(ANALYSIS, metadata={"schema": ANALYSIS_SCHEMA, "params": params.model_dump(mode="json")}) as w:
         write_analysis(w, analysis)
-    return {
-        "scan": scan.id,
-        "measurements": len(measurements),
-        "failed": sum(1 for m in measurements if m["error"]),
-        "leaves": [{"leaf_id": lf["leaf_id"], "n": lf["n"],
-                    "stress_ratio": lf["parameters"].get("stress_ratio", {}).get("mean")} for lf in leaves],
-        "plant": plant,
-    }
+    return AnalyzeSummary.of(analysis)
 

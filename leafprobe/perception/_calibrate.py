@@ -30,7 +30,7 @@ from typing import Callable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from leafprobe.config import IntrinsicsConfig, KinematicsConfig, RigConfig, config_from_dict
+from leafprobe.config import Config, IntrinsicsConfig, KinematicsConfig, config_from_dict
 from leafprobe.errors import InputDataError
 from leafprobe.geometry import CameraIntrinsics, CameraPose, HeadKinematics, wrap_angle
 from leafprobe.perception._colmap import ColmapResult, align_poses, colmap_cameras
@@ -291,9 +291,9 @@ class CalibrationResult:
     summary: dict = field(default_factory=dict)
 
 
-def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residual_m: float = 0.005,
-              iterations: int = 3, workdir: Path | None = None, reuse: bool = False,
-              progress: Callable[[int, int], None] | None = None, **colmap_options) -> CalibrationResult:
+def calibrate(scan, config: Config, *, progress: Callable[[int, int], None] | None = None,
+              camera_model: str = "RADIAL", max_residual_m: float = 0.005, iterations: int = 3,
+              workdir: Path | None = None, reuse: bool = False, **colmap_options) -> CalibrationResult:
     """Estimate the rig's head kinematics and camera from a COLMAP reconstruction of a scan.
 
     COLMAP runs once with the priors of ``rig.kinematics``; its model is aligned onto the CNC
@@ -306,8 +306,10 @@ def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residua
     ----------
     scan : Scan
         A scan with an ``images`` fileset carrying ``approximate_pose`` metadata.
-    rig : RigConfig
-        The rig configuration to start from (its optic offset is kept).
+    config : Config
+        The effective configuration; its ``[rig]`` is the rig to start from (its optic offset is kept).
+    progress : callable, optional
+        ``progress(done, total)`` of the COLMAP run.
     camera_model : str
         COLMAP camera model (``RADIAL`` gives k1, k2; ``OPENCV`` adds fx != fy and tangential
         terms).
@@ -315,13 +317,14 @@ def calibrate(scan, rig: RigConfig, *, camera_model: str = "RADIAL", max_residua
         Views farther than this from their prior after alignment are left out of the fit.
     iterations : int
         Re-alignment and re-fit rounds.
-    workdir, reuse, progress, **colmap_options
+    workdir, reuse, **colmap_options
         Passed to :func:`~leafprobe.perception.colmap_cameras`.
 
     Returns
     -------
     CalibrationResult
     """
+    rig = config.rig
     t0 = time.perf_counter()
     paths, approx = scan_views(scan)
     kin = rig.kinematics.to_kinematics()

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from leafprobe.artifacts import CamerasFile, Voxels, jsonable, read_cameras, read_scan_record, write_cameras, write_voxels
-from leafprobe.config import RigConfig, ReconstructParams
+from leafprobe.config import Config, RigConfig, ReconstructParams
 from leafprobe.errors import ConfigError, FilesetMissingError, InputDataError
 from leafprobe.geometry import CameraIntrinsics, CameraPose
 from leafprobe.io import encode_point_cloud
@@ -854,8 +854,8 @@ def _write_outputs(scan: Scan, ids: list[str], params: ReconstructParams, rec: R
 
 
 @stage("reconstruct")
-def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | None = None, *,
-                poses: Literal["robot", "colmap", "cameras"] = "robot",
+def reconstruct(scan: Scan, config: Config, *, poses: Literal["robot", "colmap", "cameras"] = "robot",
+                rig_from: Literal["config", "scan"] = "config",
                 progress: Callable[[int, int], None] | None = None) -> ReconstructSummary:
     """Reconstruct a scan: masks, cameras, carved voxels and the surface point cloud.
 
@@ -866,16 +866,17 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     ----------
     scan : Scan
         A scan with an ``images`` fileset (per-image ``approximate_pose``).
-    params : ReconstructParams
-        Mask, carving and grid parameters.
-    rig_config : RigConfig, optional
-        Camera intrinsics and head kinematics; default: the rig the scan recorded.
+    config : Config
+        The effective configuration: ``[reconstruct]`` (mask, carving and grid parameters) and
+        ``[rig]`` (camera intrinsics and head kinematics, unless ``rig_from="scan"``).
     poses : {"robot", "colmap", "cameras"}
         Camera source: the robot kinematics (self-calibrated from the silhouettes when a coarse
         hull's fit score is below ``params.fit_good``; COLMAP when it stays below
         ``params.fit_min``), COLMAP structure from motion aligned to them, or the scan's existing
         ``cameras`` fileset (a previous run's cameras, e.g. COLMAP's, reused), else the exact
         cameras ROMI stores in each image's metadata (``camera``).
+    rig_from : {"config", "scan"}
+        The rig of ``config``, or the rig the scan recorded (simulated and leafprobe scans).
     progress : callable, optional
         ``progress(done, total)`` over the whole run (images count one step each).
 
@@ -895,6 +896,9 @@ def reconstruct(scan: Scan, params: ReconstructParams, rig_config: RigConfig | N
     """
     if poses not in ("robot", "colmap", "cameras"):
         raise ConfigError(f"unknown pose source {poses!r}; use 'robot', 'colmap' or 'cameras'")
+    if rig_from not in ("config", "scan"):
+        raise ConfigError(f"unknown rig source {rig_from!r}; use 'config' or 'scan'")
+    params, rig_config = config.reconstruct, config.rig if rig_from == "config" else None
     t_start = time.perf_counter()
     n_images = sum(1 for f in scan.get_fileset(IMAGES).get_files() if f.get_metadata("channel", "rgb") == "rgb")
     tick = _Ticks(2 * n_images + 5, progress)

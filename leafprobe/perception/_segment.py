@@ -17,9 +17,9 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from leafprobe.config import SegmentParams
+from leafprobe.config import Config, SegmentParams
 from leafprobe.errors import InputDataError
-from leafprobe.artifacts import LeavesFile, jsonable, read_scan_record, write_leaves
+from leafprobe.artifacts import LeavesFile, SegmentSummary, jsonable, read_scan_record, write_leaves
 from leafprobe.io import encode_point_cloud, read_point_cloud
 from leafprobe.perception._features import compute_features
 from leafprobe.perception._instances import leaf_instances
@@ -207,24 +207,24 @@ def _pointcloud_file(scan: Scan):
 
 
 @stage("segment")
-def segment(scan: Scan, params: SegmentParams, *, progress: Callable[[int, int], None] | None = None
-            ) -> dict:
+def segment(scan: Scan, config: Config, *, progress: Callable[[int, int], None] | None = None
+            ) -> SegmentSummary:
     """Segment a scan's point cloud and write the ``leaves`` fileset.
+
+    Read (the point cloud) → :func:`segment_points` → write (``leaves.json``, ``segmented.ply``).
 
     Parameters
     ----------
     scan : Scan
         A scan with a ``pointcloud`` fileset (written by ``leafprobe reconstruct``).
-    params : SegmentParams
-        Segmentation parameters.
+    config : Config
+        The effective configuration; its ``[segment]`` section is used.
     progress : callable, optional
         ``progress(done, total)`` after each step (3 steps).
 
     Returns
     -------
-    dict
-        ``leaves`` (count), ``points``, ``leaf_points``, ``flagged`` (leaves with a flag),
-        ``warnings``, ``seconds``, ``timings_s``, ``leaves_json`` and ``ply`` (paths in the scan).
+    SegmentSummary
 
     Raises
     ------
@@ -233,6 +233,7 @@ def segment(scan: Scan, params: SegmentParams, *, progress: Callable[[int, int],
     InputDataError
         The point cloud cannot be read.
     """
+    params = config.segment
     t_start = time.perf_counter()
     tick = progress or (lambda done, total: None)
     fs, f = _pointcloud_file(scan)
@@ -254,14 +255,8 @@ def segment(scan: Scan, params: SegmentParams, *, progress: Callable[[int, int],
             cloud["points"], cloud.get("normals"),
             {"label": res.label.astype(np.uint8), "instance": res.instance.astype(np.int32)}), "ply")
     tick(3, 3)
-    return {
-        "leaves": len(res.leaves),
-        "points": int(len(res.label)),
-        "leaf_points": int((res.label == 1).sum()),
-        "flagged": int(sum(1 for leaf in res.leaves if leaf["flags"])),
-        "warnings": res.warnings,
-        "seconds": round(time.perf_counter() - t_start, 3),
-        "timings_s": {k: round(v, 3) for k, v in res.timings_s.items()},
-        "leaves_json": f"{LEAVES}/{LEAVES_NAME}.json",
-        "ply": f"{LEAVES}/{SEGMENTED_NAME}.ply",
-    }
+    return SegmentSummary(
+        leaves=len(res.leaves), points=int(len(res.label)), leaf_points=int((res.label == 1).sum()),
+        flagged=int(sum(1 for leaf in res.leaves if leaf["flags"])), warnings=res.warnings,
+        seconds=round(time.perf_counter() - t_start, 3), timings_s={k: round(v, 3) for k, v in res.timings_s.items()},
+        leaves_json=f"{LEAVES}/{LEAVES_NAME}.json", ply=f"{LEAVES}/{SEGMENTED_NAME}.ply")

@@ -9,8 +9,8 @@ from typing import Any, Callable
 import numpy as np
 
 from leafprobe import io
-from leafprobe.config import PlanParams, RigConfig
-from leafprobe.artifacts import (PlanFile, Voxels, has_artifact, jsonable, read_leaf_records, read_scan_record,
+from leafprobe.config import Config, PlanParams, RigConfig
+from leafprobe.artifacts import (PlanFile, PlanSummary, Voxels, has_artifact, jsonable, read_leaf_records, read_scan_record,
                                  read_voxels, write_plan)
 from leafprobe.errors import ArtifactError
 from leafprobe.geometry import HeadKinematics, Workspace
@@ -247,9 +247,8 @@ def scan_replanner(scan: Scan, params: PlanParams, kinematics: HeadKinematics, w
 
 
 @stage("plan")
-def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = "optimal",
-         plot: bool = False, leaves_from: str = LEAVES,
-         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def plan(scan: Scan, config: Config, *, order: str = "optimal", plot: bool = False, leaves_from: str = LEAVES,
+         progress: Callable[[int, int], None] | None = None) -> PlanSummary:
     """Plan the leaf visits of a scan and write ``plan.json`` (and ``plan.png``) into fileset ``plan``.
 
     Parameters
@@ -257,10 +256,9 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     scan : Scan
         The scan; reads fileset ``leaves`` (or ``leaves_from``) and, for the occupancy,
         ``pointcloud`` (``voxels.npz``, else ``PointCloud.ply``) or a simulated scan's ground truth.
-    params : PlanParams
-        The ``[plan]`` configuration section.
-    rig_config : RigConfig
-        Workspace, head kinematics and CNC feed.
+    config : Config
+        The effective configuration: ``[plan]``, and the rig's workspace, head kinematics and
+        CNC feed.
     order : {"optimal", "baseline", "azimuth"}
         Leaf order (see :func:`~leafprobe.planning.plan_leaves`).
     plot : bool
@@ -272,8 +270,8 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
 
     Returns
     -------
-    dict
-        The plan (the content of ``plan.json``).
+    PlanSummary
+        What was planned (``read_plan`` gives the whole ``plan.json``).
 
     Raises
     ------
@@ -282,6 +280,7 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     NoCollisionFreePathError
         The home position lies in the keep-out, or two reachable leaves cannot be joined.
     """
+    params, rig_config = config.plan, config.rig
     report = progress or (lambda done, total: None)
     report(0, 3)
     ids, cs, ns = read_leaves(scan, leaves_from)
@@ -317,4 +316,4 @@ def plan(scan: Scan, params: PlanParams, rig_config: RigConfig, *, order: str = 
     report(3, 3)
     logger.info("scan '%s': %d targets, %d unreachable, %.2f m, %.0f s", scan.id, len(result["targets"]),
                 len(result["unreachable"]), result["path_length_m"], result["estimated_seconds"])
-    return doc.model_dump(mode="json", by_alias=True)
+    return PlanSummary.of(doc)

@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from leafprobe.artifacts import (AnalysisFile, LeafAnalysis, read_analysis, read_journal, read_leaves, read_plan,
-                                 read_scan_record, read_trace_metadata, unfinished_leaves)
+from leafprobe.artifacts import (AnalysisFile, LeafAnalysis, read_analysis, read_journal, read_leaves,
+                                 read_photo_metadata, read_plan, read_scan_record, read_trace_metadata,
+                                 unfinished_leaves)
 from leafprobe.errors import InputDataError, LeafprobeError
 from leafprobe.io import read_point_cloud
 from leafprobe.store import (ANALYSIS, IMAGES, LEAVES, MEASUREMENTS, PLAN, POINTCLOUD, PRODUCED_BY, Database, File,
@@ -223,16 +224,18 @@ def load_scan_view(scan: Scan, *, max_points: int = MAX_POINTS, seed: int = 0) -
     spots: dict[str, list[float]] = {}
     if scan.has_fileset(MEASUREMENTS):
         for f in scan.get_fileset(MEASUREMENTS).get_files():
-            lid = f.get_metadata("leaf_id")
-            if lid is None or int(lid) not in view.leaves:
+            photo = f.id.endswith("_photo")
+            if not photo and f.ext != "json":  # the stereo partner, the journal
                 continue
-            leaf = view.leaves[int(lid)]
             try:
                 checked_file(f)
-                if f.id.endswith("_photo"):
+                md = read_photo_metadata(f) if photo else read_trace_metadata(f)
+                leaf = view.leaves.get(md.leaf_id)
+                if leaf is None:
+                    continue
+                if photo:
                     leaf.photo_jpeg = f.read_raw()
-                elif f.ext == "json":
-                    md = read_trace_metadata(f)
+                else:
                     data = json.loads(f.read_raw())
                     leaf.traces.append({"location": md.location, **_trace_xy(data)})
                     if md.location_m is not None:  # the spot on the leaf, as the probe recorded it

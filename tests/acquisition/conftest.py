@@ -39,7 +39,7 @@ def planned_scan(tmp_path_factory):
     """A small simulated scan (pilea 0, 8 views at quarter resolution) planned from its ground truth."""
     cfg = Config.model_validate({"rig": {"intrinsics": QUARTER_INTRINSICS}})
     path = make_test_scan(tmp_path_factory.mktemp("probe"), "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), cfg.plan, cfg.rig, leaves_from="ground_truth")
+    plan(open_scan(path), cfg, leaves_from="ground_truth")
     return path
 
 

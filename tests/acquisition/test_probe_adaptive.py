@@ -29,7 +29,7 @@ CFG = Config.model_validate({"probe": PROBE, "rig": RIG})
 def planned_scan(tmp_path_factory):
     """A small simulated scan (8 views at quarter resolution) planned from its ground truth."""
     path = make_test_scan(tmp_path_factory.mktemp("adaptive"), "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), CFG.plan, CFG.rig, leaves_from="ground_truth")
+    plan(open_scan(path), CFG, leaves_from="ground_truth")
     return path
 
 

@@ -40,7 +40,7 @@ def planned(tmp_path_factory):
     cfg = Config.model_validate({"probe": {"locations": 1}, "rig": {"intrinsics": {
         "width": 410, "height": 308, "fx": 325.0, "fy": 325.0, "cx": 204.625, "cy": 153.625}}})
     path = make_test_scan(root, "pilea", 0, views=8, scale=0.25)
-    plan(open_scan(path), cfg.plan, cfg.rig, leaves_from="ground_truth")
+    plan(open_scan(path), cfg, leaves_from="ground_truth")
     return path, root / "rig.toml"
 
 

@@ -130,12 +130,12 @@ def test_journal_is_append_only_and_analyze_flags_unfinished_leaves(scan, twin_r
     assert path.stat().st_ino == inode  # appended in place, never rewritten through a new file
     assert read_events(scan)[-1]["session"] == "next"
     # analyze flags the interrupted leaf
-    summary = analyze(scan)
+    summary = analyze(scan, Config())
     doc = read_analysis(open_scan(scan.path)).model_dump(by_alias=True)
     flags = {lf["leaf_id"]: lf for lf in doc["leaves"]}
     assert flags[targets[1]]["flags"].get("probe_unfinished") == 1 and not flags[targets[1]]["probe_finished"]
     assert "probe_unfinished" not in flags[targets[0]]["flags"] and flags[targets[0]]["probe_finished"]
-    assert summary["measurements"] == 3
+    assert summary.measurements == 3
     # a damaged line before the end is corruption, not a torn append
     data = path.read_bytes().split(b"\n")
     data[1] = b"garbage"

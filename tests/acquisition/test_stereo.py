@@ -61,9 +61,9 @@ def segmented_scan(tmp_path_factory):
     cfg = Config()
     path = make_test_scan(tmp_path_factory.mktemp("stereo"), "pilea", 3, views=24, scale=0.5)
     scan = open_scan(path)
-    reconstruct(scan, cfg.reconstruct, cfg.rig)
-    segment(scan, cfg.segment)
-    plan(scan, cfg.plan, cfg.rig)
+    reconstruct(scan, cfg)
+    segment(scan, cfg)
+    plan(scan, cfg)
     return path
 
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
 from leafprobe.cli import app
-from leafprobe.config import AnalyzeParams
+from leafprobe.config import Config
 from leafprobe.fluorescence import analyze, load_protocol
 from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sim.physiology import sample_leaf_physiology
@@ -46,7 +46,7 @@ def _scan(path, protocols):
     with scan.write_fileset(LEAVES) as w:
         write_leaves(w, LeavesFile(leaves=[Leaf(id=i, centroid_m=c, normal=[0, 0, 1], area_m2=1e-3)
                                            for i, c in CENTROIDS.items()]))
-    analyze(scan, AnalyzeParams())
+    analyze(scan, Config())
     return scan
 
 

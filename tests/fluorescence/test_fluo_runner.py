@@ -7,7 +7,7 @@ import json
 import pytest
 
 from leafprobe.artifacts import JournalEvent, journal_line, read_analysis
-from leafprobe.config import AnalyzeParams
+from leafprobe.config import Config
 from leafprobe.errors import FilesetMissingError
 from leafprobe.fluorescence import analyze
 from leafprobe.store import MEASUREMENTS, open_scan
@@ -46,8 +46,8 @@ def measured_scan(tmp_path_factory, paper_experiment):
 
 
 def test_analyze_writes_per_measurement_leaf_and_plant(measured_scan):
-    summary = analyze(measured_scan, AnalyzeParams())
-    assert summary["measurements"] == 21 and summary["failed"] == 1
+    summary = analyze(measured_scan, Config())
+    assert summary.measurements == 21 and summary.failed == 1
     doc = read_analysis(measured_scan).model_dump(by_alias=True)
     assert doc["schema"] == "leafprobe.analysis/1"
     assert len(doc["measurements"]) == 21
@@ -73,10 +73,10 @@ def test_analyze_writes_per_measurement_leaf_and_plant(measured_scan):
 def test_analyze_needs_measurements(tmp_path):
     scan = open_scan(tmp_path / "db" / "empty", create=True)
     with pytest.raises(FilesetMissingError, match="run `leafprobe probe"):
-        analyze(scan)
+        analyze(scan, Config())
     scan.append_file(MEASUREMENTS, "journal", _DONE, "jsonl")
     with pytest.raises(FilesetMissingError, match="holds no trace file"):
-        analyze(scan)
+        analyze(scan, Config())
 
 
 def test_outliers_and_heterogeneity_on_hand_made_leaves():

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leafprobe.config import ReconstructParams
+from leafprobe.config import Config, ReconstructParams
 from leafprobe.errors import ConfigError, InputDataError
 from leafprobe.geometry import CameraIntrinsics
 from leafprobe.artifacts import read_cameras, read_voxels
@@ -138,7 +138,7 @@ def test_real_scan_cloud_is_the_plant(shared_data, tmp_path, name, cameras, para
     scan = open_scan(path)
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (DATA / cameras).read_bytes(), "json")
-    summary = reconstruct(scan, ReconstructParams(**params), poses="cameras")
+    summary = reconstruct(scan, Config(reconstruct=ReconstructParams(**params)), rig_from="scan", poses="cameras")
     assert summary.points > 3000 and summary.views_used >= 50
 
     cloud = decode_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud").read_raw())["points"]
@@ -202,7 +202,7 @@ def _mini_scan(tmp_path: Path, *, views: int = 12, mutate=None) -> Path:
 
 def test_mini_scan_reconstructs(tmp_path):
     scan = open_scan(_mini_scan(tmp_path))
-    summary = reconstruct(scan, ReconstructParams(voxel_mm=2.0, dilation_px=0))
+    summary = reconstruct(scan, Config(reconstruct=ReconstructParams(voxel_mm=2.0, dilation_px=0)), rig_from="scan")
     pts = decode_point_cloud(scan.get_fileset("pointcloud").get_file("PointCloud").read_raw())["points"]
     r = np.linalg.norm(pts - MINI_CENTRE, axis=1)
     assert summary.views_used == 12 and abs(np.median(r) - 0.03) < 0.003
@@ -236,7 +236,7 @@ def test_bad_input_is_refused_and_writes_nothing(tmp_path, mutate, params, error
     path = _mini_scan(tmp_path, mutate=mutate)
     before = sorted(p.relative_to(path) for p in path.rglob("*"))
     with pytest.raises(error, match=match):
-        reconstruct(open_scan(path), ReconstructParams(voxel_mm=params.pop("voxel_mm", 2.0), **params))
+        reconstruct(open_scan(path), Config(reconstruct=ReconstructParams(voxel_mm=params.pop("voxel_mm", 2.0), **params)), rig_from="scan")
     assert open_scan(path).list_filesets() == ["images"]
     assert sorted(p.relative_to(path) for p in path.rglob("*")) == before
 
@@ -244,9 +244,9 @@ def test_bad_input_is_refused_and_writes_nothing(tmp_path, mutate, params, error
 def test_scan_without_rig_needs_a_configuration(tmp_path, shared_data):
     scan = open_scan(_copy_scan(shared_data / "romi-real_plant", tmp_path))
     with pytest.raises(ConfigError, match="--config RIG.toml"):
-        reconstruct(scan, ReconstructParams())
+        reconstruct(scan, Config(), rig_from="scan")
     with pytest.raises(ConfigError, match="unknown pose source"):
-        reconstruct(scan, ReconstructParams(), poses="sfm")
+        reconstruct(scan, Config(), rig_from="scan", poses="sfm")
 
 
 def test_cli_reconstruct_json(tmp_path):
@@ -310,4 +310,4 @@ def test_poses_cameras_without_any_cameras_is_a_clear_error(tmp_path):
 
     scan = open_scan(_mini_scan(tmp_path))
     with pytest.raises(FilesetMissingError, match="no fileset 'cameras' and image .* has no 'camera'"):
-        reconstruct(scan, ReconstructParams(), poses="cameras")
+        reconstruct(scan, Config(), rig_from="scan", poses="cameras")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leafprobe.config import ReconstructParams, SegmentParams
+from leafprobe.config import Config, ReconstructParams, SegmentParams
 from leafprobe.errors import FilesetMissingError, InputDataError
 from leafprobe.artifacts import read_leaves
 from leafprobe.io import encode_point_cloud, read_point_cloud
@@ -81,9 +81,9 @@ def test_runner_writes_leaves_json_and_labelled_ply(tmp_path):
     p, _, _, _ = carved_plant(3, seed=7)
     scan = _cloud_scan(tmp_path, p)
     ticks = []
-    summary = segment(scan, SegmentParams(), progress=lambda d, t: ticks.append((d, t)))
+    summary = segment(scan, Config(), progress=lambda d, t: ticks.append((d, t)))
     assert ticks[-1] == (3, 3)
-    assert summary["leaves"] == 3 and summary["points"] == len(p)
+    assert summary.leaves == 3 and summary.points == len(p)
     leaves = read_leaves(scan).model_dump()["leaves"]
     assert isinstance(leaves, list) and [leaf["id"] for leaf in leaves] == [0, 1, 2]
     for leaf in leaves:
@@ -100,12 +100,12 @@ def test_runner_writes_leaves_json_and_labelled_ply(tmp_path):
 def test_runner_stem_only_and_missing_cloud(tmp_path):
     rod = stem([0, 0, -0.3], [0, 0, -0.15], 0.002, rng=np.random.default_rng(1))
     scan = _cloud_scan(tmp_path, rod)
-    summary = segment(scan, SegmentParams())
-    assert summary["leaves"] == 0 and summary["warnings"]
+    summary = segment(scan, Config())
+    assert summary.leaves == 0 and summary.warnings
     assert read_leaves(scan).model_dump()["leaves"] == []
     empty = open_scan(tmp_path / "db" / "e", create=True)
     with pytest.raises(FilesetMissingError, match="reconstruct"):
-        segment(empty, SegmentParams())
+        segment(empty, Config())
 
 
 def save_segmentation_picture(scan, out: Path, title: str) -> None:
@@ -171,14 +171,14 @@ def test_small_twin_scan_of_each_new_kind(tmp_path, kind, min_area_cm2):
 
     scan = open_scan(make_test_scan(tmp_path, kind, 21, views=40, scale=0.5))
     assert write_true_cameras(scan) == 40
-    reconstruct(scan, ReconstructParams(), poses="cameras")
-    summary = segment(scan, SegmentParams())
+    reconstruct(scan, Config(), rig_from="scan", poses="cameras")
+    summary = segment(scan, Config())
     r = evaluate(scan, min_area_cm2=min_area_cm2)
     assert r["leaves_true"] >= 2, r
     assert r["f1"] >= 0.8, r
     assert r["centroid_error_mm_median"] <= 3.0 and r["normal_error_deg_median"] <= 10.0, r
     leaves = read_leaves(scan).model_dump()["leaves"]
-    assert summary["leaves"] == len(leaves)
+    assert summary.leaves == len(leaves)
     for leaf in leaves:
         assert set(leaf["flags"]) <= {"too_small", "too_curled", "carved_thick", "unresolved", "no_margin"}
 
@@ -245,14 +245,14 @@ def test_real_chenopodium_leaves_and_picture(shared_data, tmp_path):
     scan = open_scan(tmp_path / "db" / "cheno")
     with scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (DATA / "chenopodium_cameras.json").read_bytes(), "json")
-    reconstruct(scan, ReconstructParams(image_scale=0.5), poses="cameras")
-    summary = segment(scan, SegmentParams())
+    reconstruct(scan, Config(reconstruct=ReconstructParams(image_scale=0.5)), rig_from="scan", poses="cameras")
+    summary = segment(scan, Config())
     leaves = read_leaves(scan).model_dump()["leaves"]
     lines = [f"{leaf['id']}: centroid {np.round(np.array(leaf['centroid_m']) * 1000, 1).tolist()} mm, "
              f"normal {np.round(leaf['normal'], 2).tolist()}, {leaf['area_m2'] * 1e4:.1f} cm2, {leaf['flags']}"
              for leaf in leaves]
     save_segmentation_picture(scan, ARTIFACTS / "segment_chenopodium-20250729.png",
-                              f"chenopodium-20250729: {summary['leaves']} leaves in {summary['points']} points")
+                              f"chenopodium-20250729: {summary.leaves} leaves in {summary.points} points")
     (ARTIFACTS / "segment_chenopodium-20250729.txt").write_text("\n".join(lines) + "\n")
     # the three big leaves (>= 4 cm2) of the earlier check are now checked against the hand
     # labels below (each labelled leaf matched by a found leaf of >= 2 cm2)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from leafprobe.artifacts import read_cameras
-from leafprobe.config import RigConfig, ReconstructParams, load_config
+from leafprobe.config import Config, RigConfig, ReconstructParams, load_config
 from leafprobe.io import decode_point_cloud
 from leafprobe.perception import reconstruct
 from leafprobe.perception._reconstruct import CAMERAS_NAME
@@ -54,7 +54,7 @@ def test_perturbed_twin_rig_is_recovered(tmp_path):
     scan = open_scan(path)
     true_rig = RigConfig.model_validate(scan.get_metadata("leafprobe")["rig"])
     params = ReconstructParams(colmap_fallback=False)
-    summary = reconstruct(scan, params, _perturb(true_rig), poses="robot")
+    summary = reconstruct(scan, Config(reconstruct=params, rig=_perturb(true_rig)), poses="robot")
     assert summary.cameras_source == "robot_selfcal"
     sc = summary.self_calibration
     k = true_rig.kinematics
@@ -90,16 +90,16 @@ def test_perturbed_real_rig_self_calibrates(shared_data, tmp_path):
     ref_scan = open_scan(_copy_scan(shared_data / "chenopodium-20250729", tmp_path / "ref"))
     with ref_scan.write_fileset(CAMERAS) as fs:
         fs.write_raw(CAMERAS_NAME, (DATA / "chenopodium_cameras.json").read_bytes(), "json")
-    reconstruct(ref_scan, params, poses="cameras")
+    reconstruct(ref_scan, Config(reconstruct=params), rig_from="scan", poses="cameras")
     ref = _cloud(ref_scan)
 
     scan = open_scan(_copy_scan(shared_data / "chenopodium-20250729", tmp_path / "robot"))
     try:
-        raw = reconstruct(scan, params.model_copy(update={"self_calibrate": "never"}), rig, poses="robot")
+        raw = reconstruct(scan, Config(reconstruct=params.model_copy(update={"self_calibrate": "never"}), rig=rig), poses="robot")
         assert raw.fit["score"] < params.fit_min
     except InputDataError as err:
         assert "no plant" in str(err)
-    summary = reconstruct(scan, params, rig, poses="robot")
+    summary = reconstruct(scan, Config(reconstruct=params, rig=rig), poses="robot")
     assert summary.cameras_source == "robot_selfcal"
     assert summary.fit["score"] >= params.fit_min
     sc = summary.self_calibration

@@ -9,9 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from leafprobe import io
-from leafprobe.artifacts import Leaf, LeavesFile, Voxels, write_leaves, write_voxels
+from leafprobe.artifacts import Leaf, LeavesFile, PlanSummary, Voxels, read_plan, write_leaves, write_voxels
 from leafprobe.cli import app
-from leafprobe.config import Config, PlanParams
+from leafprobe.config import Config
 from leafprobe.errors import ArtifactError, FilesetMissingError
 from leafprobe.planning import plan
 from leafprobe.planning._plan import PLAN_KEYS, read_occupancy
@@ -46,13 +46,15 @@ def _leaf(truth, **fields) -> Leaf:
 def test_runner_writes_plan_json_and_png(tmp_path, make_twin):
     scan, plant = _scan(tmp_path, make_twin)
     cfg = Config()
-    result = plan(scan, cfg.plan, cfg.rig, order="optimal", plot=True)
+    summary = plan(scan, cfg, order="optimal", plot=True)
+    result = read_plan(scan).model_dump(mode="json", by_alias=True)
+    assert summary == PlanSummary.of(read_plan(scan))  # the runner sums up what it wrote
+    assert summary.targets == [t["leaf_id"] for t in result["targets"]] and summary.segments == len(result["segments"])
     fs = scan.get_fileset(PLAN)
     files = {f.filename: f for f in fs.get_files()}
     assert set(files) == {"plan.json", "plan.png"}
     on_disk = json.loads(files["plan.json"].read_text())
     assert tuple(on_disk) == PLAN_KEYS or set(on_disk) == set(PLAN_KEYS)
-    assert on_disk == json.loads(json.dumps(result))
     assert files["plan.png"].read_raw()[:8] == b"\x89PNG\r\n\x1a\n"
     assert fs.get_metadata("occupancy_source") == "voxels"
     assert len(result["targets"]) + len(result["unreachable"]) == len(plant.leaves)
@@ -84,14 +86,16 @@ def test_bad_input_still_writes_a_plan(tmp_path, make_twin, caplog):
               Leaf(id=8, centroid_m=[0.40, 0.36, -0.2], normal=[0, 0, 0], area_m2=1e-3)]
     scan, _ = _scan(tmp_path, make_twin, leaves=leaves)
     cfg = Config()
-    result = plan(scan, cfg.plan, cfg.rig)
+    plan(scan, cfg)
+    result = read_plan(scan).model_dump(mode="json", by_alias=True)
     reasons = {u["leaf_id"]: u["reason"] for u in result["unreachable"]}
     assert reasons == {7: "below_plant", 8: "invalid_normal"}
     assert [t["leaf_id"] for t in result["targets"]] == [top.id]
     assert "below the plant base" in caplog.text and "is NaN, infinite or zero" in caplog.text
     # no leaves at all: an empty plan, with a warning
     scan2, _ = _scan(tmp_path / "e", make_twin, leaves=[])
-    empty = plan(scan2, cfg.plan, cfg.rig)
+    plan(scan2, cfg)
+    empty = read_plan(scan2).model_dump(mode="json", by_alias=True)
     assert empty["targets"] == [] and empty["segments"] == []
     assert "lists no leaves" in caplog.text
     assert scan2.has_fileset(PLAN)
@@ -102,7 +106,7 @@ def test_a_malformed_leaves_json_is_refused_in_one_line(tmp_path, make_twin):
     with scan.write_fileset(LEAVES) as w:  # a leaf without its centroid
         w.write_raw("leaves", json.dumps([{"id": 9, "normal": [0, 0, 1], "area_m2": 1e-3}]).encode(), "json")
     with pytest.raises(ArtifactError) as err:
-        plan(scan, PlanParams(), Config().rig)
+        plan(scan, Config())
     message = str(err.value)
     assert "\n" not in message and "leaves.json" in message and "leaves.0.centroid_m" in message
     assert "leafprobe segment" in message
@@ -112,7 +116,7 @@ def test_a_malformed_leaves_json_is_refused_in_one_line(tmp_path, make_twin):
 def test_missing_leaves_names_the_command(tmp_path):
     scan = open_scan(tmp_path / "db" / "s", create=True)
     with pytest.raises(FilesetMissingError, match="leafprobe segment"):
-        plan(scan, PlanParams(), Config().rig)
+        plan(scan, Config())
 
 
 def test_cli(tmp_path, make_twin):

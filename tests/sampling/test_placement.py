@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
 from leafprobe.cli import app
-from leafprobe.config import AnalyzeParams
+from leafprobe.config import Config
 from leafprobe.errors import InputDataError
 from leafprobe.fluorescence import analyze, analyze_trace, load_protocol
 from leafprobe.sim.leaf_model import simulate_trace
@@ -106,7 +106,7 @@ def _analysed_scan(path):
     with scan.write_fileset(LEAVES) as w:
         write_leaves(w, LeavesFile(leaves=[Leaf(id=i, centroid_m=c, normal=[0, 0, 1], area_m2=1e-3)
                                            for i, c in centroids.items()]))
-    analyze(scan, AnalyzeParams())
+    analyze(scan, Config())
     return scan
 
 

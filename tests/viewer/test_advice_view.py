@@ -8,7 +8,7 @@ import threading
 
 import numpy as np
 
-from leafprobe.config import AnalyzeParams
+from leafprobe.config import Config
 from leafprobe.fluorescence import analyze, load_protocol
 from leafprobe.sim.leaf_model import simulate_trace
 from leafprobe.sampling import placement_advice
@@ -34,7 +34,7 @@ def _analysed_scan(tmp_path):
     with scan.write_fileset(LEAVES) as w:
         w.write_raw("leaves", json.dumps([{"id": i, "centroid_m": [0.30 + 0.02 * i, 0.35, -0.20], "normal": [0, 0, 1],
                                            "area_m2": 0.001} for i in range(len(HISTORIES))]).encode(), "json")
-    analyze(scan, AnalyzeParams())
+    analyze(scan, Config())
     return scan
 
 

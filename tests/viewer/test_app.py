@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from leafprobe.artifacts import Leaf, LeavesFile, write_leaves
+from leafprobe.artifacts import Leaf, LeavesFile, PhotoMetadata, photo_metadata, write_leaves
+from leafprobe.config import Config
 from leafprobe.fluorescence import analyze, load_protocol
 from leafprobe.io import encode_jpeg, encode_point_cloud
 from leafprobe.sim.leaf_model import simulate_trace
@@ -41,13 +42,30 @@ def _make_scan(tmp_path):
         physiology = sample_leaf_physiology(state, np.random.default_rng(lid))
         photo = np.zeros((48, 64, 3), np.uint8)
         photo[..., 1] = 150
-        scan.append_file(MEASUREMENTS, f"leaf{lid}_photo", encode_jpeg(photo), "jpg", {"leaf_id": lid})
+        scan.append_file(MEASUREMENTS, f"leaf{lid}_photo", encode_jpeg(photo), "jpg", photo_metadata(PhotoMetadata(
+            leaf_id=lid, cnc_m=[0.3, 0.3, 0.1], pan_rad=0.0, tilt_rad=-0.6, session="s1", attempt=1)))
         for k in range(3):
             trace = simulate_trace(physiology, protocol, rng=np.random.default_rng(10 * lid + k))
             scan.append_file(MEASUREMENTS, f"leaf{lid}_loc{k}", trace.to_json().encode(), "json",
                              {"leaf_id": lid, "location": k, "protocol": "stress"})
-    analyze(scan)
+    analyze(scan, Config())
     return scan
+
+
+def test_a_photo_whose_metadata_breaks_its_model_is_not_shown_and_said_in_one_line(tmp_path, caplog):
+    """The viewer reads photo metadata through ``PhotoMetadata``: a photo claiming another leaf
+    with a malformed pose is left out with one warning naming the file; the leaf's traces stay."""
+    scan = _make_scan(tmp_path)
+    photo = np.zeros((48, 64, 3), np.uint8)
+    scan.append_file(MEASUREMENTS, "leaf1_photo", encode_jpeg(photo), "jpg",
+                     {"leaf_id": 1, "cnc_m": [0.3, "high", 0.1], "pan_rad": 0.0, "tilt_rad": 0.0,
+                      "session": "s2", "attempt": 1})
+    with caplog.at_level("WARNING", logger="leafprobe.viewer._data"):
+        view = load_scan_view(scan)
+    assert view.leaves[1].photo_jpeg is None and len(view.leaves[1].traces) == 3
+    assert view.leaves[0].photo_jpeg is not None
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 1 and "leaf1_photo" in lines[0] and "cnc_m" in lines[0] and "\n" not in lines[0]
 
 
 def test_scan_view_reads_every_stage(tmp_path):
