@@ -23,7 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from leafprobe.artifacts import AnalysisFile, AnalyzeSummary, jsonable, read_trace_metadata, write_analysis
+from leafprobe.artifacts import AnalysisFile, AnalyzeSummary, TraceMetadata, jsonable, read_trace_metadata, write_analysis
 from leafprobe.errors import FilesetMissingError, InputDataError, ProtocolError, TraceError
 from leafprobe.fluorescence import _parameters as P
 from leafprobe.fluorescence._aggregate import aggregate_leaves, aggregate_plant, flag_unfinished_probes
@@ -443,6 +443,33 @@ def _fit_models(x: np.ndarray, y: np.ndarray, models: tuple[str, ...] | list[str
     return fits
 
 
+def _measurement(filename: str, location_index: int, raw: bytes, md: TraceMetadata,
+                 protocol: FluorescenceProtocol | None, *, source: str, **settings: float) -> dict[str, Any]:
+    """One trace file's entry of ``analysis.json``: its parameters, or why it could not be analysed.
+
+    ``protocol`` overrides the trace's own; ``settings`` are :func:`analyze_trace`'s thresholds.
+    """
+    entry: dict[str, Any] = {"file": filename, "leaf_id": md.leaf_id, "location_index": location_index,
+                             "location": md.location, "gap_mm": md.gap_mm}
+    try:
+        trace = Trace.from_json(raw, source=source)
+        if protocol is not None:
+            proto = protocol
+        elif "protocol_spec" in trace.metadata or trace.protocol in builtin_protocols():
+            proto = resolve_protocol(trace)
+        else:
+            proto = resolve_protocol(trace, md.protocol)
+        res = analyze_trace(trace, proto, **settings)
+        entry.update(protocol=res.protocol, parameters=res.parameters, flags=res.flags,
+                     windows=res.windows, fo_prime_source=res.fo_prime_source, error=None)
+        if res.light_curve is not None:
+            entry["light_curve"] = res.light_curve
+    except (TraceError, ProtocolError) as err:
+        logger.warning("%s: %s", filename, err)
+        entry.update(protocol=md.protocol, parameters={}, flags=["error"], windows={}, error=str(err))
+    return entry
+
+
 # ------------------------------------------------------------------------------- stage runner
 @stage("analyze")
 def analyze(scan: Any, config: Config, *, progress: Callable[[int, int], None] | None = None) -> AnalyzeSummary:
@@ -481,36 +508,13 @@ def analyze(scan: Any, config: Config, *, progress: Callable[[int, int], None] |
             f"run `leafprobe probe {scan.path}` first"
         )
     override = load_protocol(params.protocol) if params.protocol else None
+    settings = {"saturation_counts": params.saturation_counts, "min_signal_counts": params.min_signal_counts,
+                "absorptance": params.absorptance, "ambient_dark_max_umol": params.ambient_dark_max_umol}
     measurements: list[dict] = []
     for n, fi in enumerate(files, 1):
-        md = read_trace_metadata(fi)
-        m = MEASUREMENT_FILE_RE.match(fi.id)
-        entry: dict[str, Any] = {
-            "file": fi.filename,
-            "leaf_id": md.leaf_id,
-            "location_index": int(m.group("loc")),
-            "location": md.location,
-            "gap_mm": md.gap_mm,
-        }
-        try:
-            trace = Trace.from_json(fi.read_raw(), source=str(fi.path))
-            if override is not None:
-                proto = override
-            elif "protocol_spec" in trace.metadata or trace.protocol in builtin_protocols():
-                proto = resolve_protocol(trace)
-            else:
-                proto = resolve_protocol(trace, md.protocol)
-            res = analyze_trace(trace, proto, saturation_counts=params.saturation_counts,
-                                min_signal_counts=params.min_signal_counts, absorptance=params.absorptance,
-                                ambient_dark_max_umol=params.ambient_dark_max_umol)
-            entry.update(protocol=res.protocol, parameters=res.parameters, flags=res.flags,
-                         windows=res.windows, fo_prime_source=res.fo_prime_source, error=None)
-            if res.light_curve is not None:
-                entry["light_curve"] = res.light_curve
-        except (TraceError, ProtocolError) as err:
-            logger.warning("%s: %s", fi.filename, err)
-            entry.update(protocol=md.protocol, parameters={}, flags=["error"], windows={}, error=str(err))
-        measurements.append(entry)
+        location_index = int(MEASUREMENT_FILE_RE.match(fi.id).group("loc"))
+        measurements.append(_measurement(fi.filename, location_index, fi.read_raw(), read_trace_metadata(fi),
+                                         override, source=str(fi.path), **settings))
         if progress is not None:
             progress(n, len(files))
     leaves = aggregate_leaves(measurements)
