@@ -390,6 +390,8 @@ def acquire_scan(
         ``DB/SCAN_ID``; the database is created if needed, the scan must not exist.
     config : Config
         The effective configuration (rig, scan path).
+    progress : callable, optional
+        ``progress(done, total)``.
     plant : {"pilea", "chenopodium"}, optional
         Plant of the digital twin (simulated camera only).
     seed : int
@@ -400,8 +402,6 @@ def acquire_scan(
         Total number of views, shared between the rings (default: the configured path's).
     scale : float
         Image scale of the simulated camera (intrinsics scaled with it), e.g. 0.5 for tests.
-    progress : callable, optional
-        ``progress(done, total)``.
     variation : bool, optional
         Randomised lighting, noise and camera-pose error of the twin (see
         :meth:`leafprobe.sim.twin.DigitalTwin.from_config`; default: per plant kind).
