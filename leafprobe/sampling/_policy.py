@@ -21,9 +21,13 @@ error of the between-leaf sd, in indicator units; ``ranking``: the expected frac
 pairs in the wrong order), when no candidate fits in what is left of ``budget_s``, or when every
 candidate is measured.
 
-Travel is ``|Δposition| / speed_m_s``, plus ``leaf_switch_s`` when the leaf changes (retreat,
-re-approach and photo of the new leaf); positions are the candidate locations' world positions,
-metres.
+Travel is a tour, re-solved at every decision: the open leaves (each at the location it would
+be measured at next) are ordered as an open tour from where the sensor is (:func:`open_tour`).
+A leaf is charged its leg from the sensor plus the detour that going there now adds to the tour
+of the other open leaves (the tour's own first leaf: just its leg), at ``speed_m_s``, plus
+``leaf_switch_s`` when the leaf changes (retreat, re-approach and photo of the new leaf). The
+decision carries the re-planned order of the remaining leaves (the chosen one first).
+Positions are the candidate locations' world positions, metres.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from leafprobe.errors import InputDataError
 from leafprobe.sampling._model import Posterior, Prior, fit_posterior
 from leafprobe.sampling._targets import TARGETS, ranking_discordance, spread
+from leafprobe.sampling._tour import open_tour
 
 __all__ = ["Decision", "SamplingPlan", "decide", "target_uncertainty"]
 
@@ -111,6 +116,11 @@ class Decision:
         The target's uncertainty now.
     cost_s : float
         Sensor + travel time of the chosen measurement, seconds (0 when stopping).
+    tour : tuple of int
+        The re-planned order of the leaves still open (indices into ``positions_m``), the chosen
+        leaf first; empty when stopping.
+    tour_m : float
+        Length of that tour from where the sensor is, metres (0 when stopping).
     """
 
     stop: bool
@@ -119,6 +129,8 @@ class Decision:
     reason: str
     uncertainty: float
     cost_s: float = 0.0
+    tour: tuple[int, ...] = ()
+    tour_m: float = 0.0
 
 
 def target_uncertainty(post: Posterior, target: str) -> float:
@@ -203,26 +215,15 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
     pos = plan.positions_m
     if at_m is None and li.size:
         at_m, at_leaf = pos[li[-1], lo[-1]], int(li[-1]) if at_leaf is None else at_leaf
-    # the location of each open leaf: farthest from its measured ones (centre first), then nearest
-    loc_choice = np.empty(open_leaves.size, dtype=np.int64)
+    # the location of each open leaf: keep its measured points balanced, then far apart, then near
+    loc_choice = np.array([_next_location(plan, available[i], done[i], i, at_m) for i in open_leaves], dtype=np.int64)
+    reps = pos[open_leaves, loc_choice]
     travel = np.zeros(open_leaves.size)
-    for r, i in enumerate(open_leaves):
-        cand = np.flatnonzero(available[i])
-        p = pos[i, cand]
-        meas = pos[i, done[i]]
-        centre = np.nanmean(pos[i], axis=0)
-        # balance first: the measured points' centroid stays on the leaf centre (a linear gradient
-        # across the leaf then averages out), then spread, then travel
-        imbalance = np.linalg.norm((meas - centre).sum(0) + (p - centre), axis=-1) / (len(meas) + 1)
-        if meas.size:
-            spread_score = np.linalg.norm(p[:, None] - meas[None], axis=-1).min(1)
-        else:
-            spread_score = -np.linalg.norm(p - centre, axis=-1)
-        t = np.zeros(cand.size) if at_m is None else np.linalg.norm(p - np.asarray(at_m, float), axis=-1) / plan.speed_m_s
-        scale = max(float(np.nanmax(np.linalg.norm(pos[i] - centre, axis=-1))), 1e-9)
-        best = np.lexsort((t, -np.round(spread_score / scale, 3), np.round(imbalance / scale, 3)))[0]
-        loc_choice[r] = cand[best]
-        travel[r] = t[best] + (plan.leaf_switch_s if at_leaf is not None and i != at_leaf else 0.0)
+    if at_m is not None:
+        at = np.asarray(at_m, dtype=float)
+        travel = _tour_detours(at, reps) / plan.speed_m_s
+        if at_leaf is not None:
+            travel += np.where(open_leaves != at_leaf, plan.leaf_switch_s, 0.0)
     cost = plan.sensor_s + travel
     fits = elapsed_s + cost <= plan.budget_s
     if not fits.any():
@@ -239,5 +240,52 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
         why = f"leaf {name}'s locations disagree (sd {np.sqrt(post.leaf_sigma2[i]):.3g} > pooled {np.sqrt(post.sigma2):.3g})"
     else:
         why = f"leaf {name} is the most uncertain where it matters for the {plan.target}"
+    rest = np.delete(np.arange(open_leaves.size), r)
+    order, after_m = open_tour(reps[r], reps[rest])
+    lead_m = 0.0 if at_m is None else float(np.linalg.norm(reps[r] - np.asarray(at_m, dtype=float)))
+    tour = (i, *(int(open_leaves[q]) for q in rest[order]))
     return Decision(False, i, int(loc_choice[r]), f"{why}; expected {plan.target} uncertainty "
-                    f"{u_now:.4g} -> {u_now - gain[r]:.4g}", u_now, float(cost[r]))
+                    f"{u_now:.4g} -> {u_now - gain[r]:.4g}", u_now, float(cost[r]), tour, lead_m + after_m)
+
+
+def _next_location(plan: SamplingPlan, available: NDArray[np.bool_], done: NDArray[np.bool_], i: int,
+                   at_m: ArrayLike | None) -> int:
+    """Leaf ``i``'s next location: the measured points' centroid stays on the leaf centre (a linear
+    gradient across the leaf then averages out), then the farthest from the measured ones (the
+    centre first), then the nearest to the sensor."""
+    pos = plan.positions_m[i]
+    cand = np.flatnonzero(available)
+    p = pos[cand]
+    meas = pos[done]
+    centre = np.nanmean(pos, axis=0)
+    imbalance = np.linalg.norm((meas - centre).sum(0) + (p - centre), axis=-1) / (len(meas) + 1)
+    if meas.size:
+        spread_score = np.linalg.norm(p[:, None] - meas[None], axis=-1).min(1)
+    else:
+        spread_score = -np.linalg.norm(p - centre, axis=-1)
+    t = np.zeros(cand.size) if at_m is None else np.linalg.norm(p - np.asarray(at_m, float), axis=-1)
+    scale = max(float(np.nanmax(np.linalg.norm(pos - centre, axis=-1))), 1e-9)
+    return int(cand[np.lexsort((t, -np.round(spread_score / scale, 3), np.round(imbalance / scale, 3)))[0]])
+
+
+def _tour_detours(at: NDArray[np.float64], reps: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Travel (metres) charged to each point for going there next: its leg from ``at`` plus the
+    detour it adds to the tour of the others, i.e. the length of the tour that starts with it
+    (the best tour's order, that point taken out and put first) minus the best tour after its
+    first leg."""
+    order, length = open_tour(at, reps)
+    n = order.size
+    pts = reps[order]
+    d_at = np.linalg.norm(pts - at, axis=-1)
+    hop = np.linalg.norm(np.diff(pts, axis=0), axis=-1)  # (n - 1,) hop m -> m + 1
+    before = np.concatenate([[0.0], hop])  # edge into m (0 for the first)
+    after = np.concatenate([hop, [0.0]])  # edge out of m (0 for the last)
+    bridge = np.zeros(n)  # the edge that closes the gap left by m (m - 1 to m + 1)
+    if n > 2:
+        bridge[1:-1] = np.linalg.norm(pts[2:] - pts[:-2], axis=-1)
+    first = np.linalg.norm(pts - pts[0], axis=-1)  # m back to the tour's first point
+    starts_with = length - d_at[0] - before - after + bridge + d_at + first
+    starts_with[0] = length
+    out = np.empty(n)
+    out[order] = starts_with - (length - d_at[0])
+    return out
