@@ -60,13 +60,15 @@ def test_each_decision_replans_the_remaining_leaves_from_where_the_sensor_is():
     plan = SamplingPlan(pos, PRIOR, target="spread", sensor_s=1.0, speed_m_s=0.05, leaf_switch_s=0.0)
     li, lo, y = [], [], []
     at = np.zeros(3)
-    for step in range(8):
+    for _ in range(8):
         d = decide(plan, li, lo, y, at_m=at, at_leaf=-1 if not li else li[-1])
         assert not d.stop
         left = sorted(set(range(8)) - set(li))
         assert d.tour[0] == d.leaf and sorted(d.tour) == left  # every open leaf once, the chosen first
         rest = np.array(d.tour[1:], dtype=int)
         assert d.tour_m == pytest.approx(np.linalg.norm(pos[d.leaf, 0] - at) + open_tour(pos[d.leaf, 0], pos[rest, 0])[1])
-        li.append(d.leaf), lo.append(0), y.append(0.5 + 0.1 * rng.standard_normal())
+        li.append(d.leaf)
+        lo.append(0)
+        y.append(0.5 + 0.1 * rng.standard_normal())
         at = pos[d.leaf, 0]
     assert decide(plan, li, lo, y, at_m=at).stop
