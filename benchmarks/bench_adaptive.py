@@ -82,7 +82,8 @@ def _parse(args: list[str]) -> argparse.Namespace:
 
 def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: int = 5) -> dict:
     """A twin plant: candidate positions (L, K, 3) m, truth (L,), values (R, L, K), the noise-free
-    within-leaf sd over the truth grid (L,), covariates (L, 2): height (m) and the normal's z."""
+    within-leaf sd over the truth grid (L,), covariates (L, 2): height (m) and the normal's z, and
+    the noise-free value at each candidate (L, K)."""
     from leafprobe.acquisition._probe import location_offsets
     from leafprobe.fluorescence import analyze_trace
     from leafprobe.sim.leaf_model import simulate_trace
@@ -98,6 +99,7 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: 
     grad_sd = np.empty(L)
     cov = np.empty((L, 2))
     values = np.empty((replicates, L, len(uvs)))
+    noise_free = np.empty((L, len(uvs)))
 
     def ratio(trace) -> float:
         v = analyze_trace(trace, protocol).parameters.get("stress_ratio")
@@ -109,6 +111,7 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: 
         pos[i] = lf.centroid_m + radius * np.array([u * e1 + v * e2 for u, v in uvs])
         grid = [ratio(simulate_trace(lf.physiology, protocol, location=uv, noise=0.0)) for uv in TRUTH_UV]
         truth[i], grad_sd[i] = np.mean(grid), np.std(grid, ddof=1)
+        noise_free[i] = [ratio(simulate_trace(lf.physiology, protocol, location=uv, noise=0.0)) for uv in uvs]
         cov[i] = lf.centroid_m[2], lf.normal[2] / np.linalg.norm(lf.normal)
         for r in range(replicates):
             for k, uv in enumerate(uvs):
@@ -116,7 +119,7 @@ def make_plant(seed: int, n_leaves: int, replicates: int, protocol, candidates: 
                                     gap_m=float(rng.uniform(0.001, 0.004)), angle_rad=float(rng.uniform(0.0, 0.3)))
                 values[r, i, k] = ratio(tr)
     return {"seed": seed, "kind": kind, "positions": pos, "truth": truth, "values": values, "gradient_sd": grad_sd,
-            "covariates": cov}
+            "covariates": cov, "noise_free": noise_free}
 
 
 def _covariates(train: list[dict], plants: list[dict]) -> dict:
@@ -218,6 +221,54 @@ def _large_overhead(prior) -> dict:
     return out
 
 
+def _match(curve: np.ndarray, f5: np.ndarray, sensor: np.ndarray) -> tuple[float | None, float | None]:
+    """Sensor time from which the mean error over plants stays at or below fixed_5's mean error
+    (strict) and within one standard error of it (fair: what a re-run of fixed_5 on new traces
+    would land within about two times in three). ``curve`` (plants, steps), ``f5`` (plants,)."""
+    m = curve.mean(0)
+    ref, ref_se = f5.mean(), f5.std(ddof=1) / np.sqrt(f5.size)
+
+    def stays(thr: float) -> float | None:
+        above = np.flatnonzero(m > thr + 1e-12)
+        k = 0 if above.size == 0 else above[-1] + 1
+        return None if k >= m.size else float(sensor[k])
+
+    return stays(ref), stays(ref + ref_se)
+
+
+def _bootstrap_match(curve: np.ndarray, f5: np.ndarray, sensor: np.ndarray, rng: np.random.Generator,
+                     n: int = 400) -> list[float | None]:
+    """5th and 95th percentiles of the fair time over plants resampled with replacement (a plant
+    that never gets there counts as the whole curve)."""
+    t = []
+    for _ in range(n):
+        pick = rng.integers(0, f5.size, f5.size)
+        fair = _match(curve[pick], f5[pick], sensor)[1]
+        t.append(sensor[-1] if fair is None else fair)
+    return [float(v) for v in np.percentile(t, [5, 95])]
+
+
+def _oracle_spread(plants: list[dict]) -> dict:
+    """The least sensor time any allocation could match fixed_5's spread noise in, knowing each
+    leaf's true value: the spread's variance is Σ d_i² σ²/n_i (delta method, d_i the leaf's true
+    distance from the plant mean), so measurements go where |d_i| is large; greedy integer
+    allocation with 1 <= n_i <= the candidates until Σ d_i²/n_i <= Σ d_i²/5. Also the spread error
+    left when every leaf is measured noise-free at fixed_5's locations (the locations' bias)."""
+    ratio, floor = [], []
+    for p in plants:
+        t = p["truth"]
+        d2 = (t - t.mean()) ** 2
+        K = p["values"].shape[2]
+        n = np.ones(t.size)
+        while (d2 / n).sum() > d2.sum() / 5:
+            n[np.argmax(np.where(n < K, d2 / n - d2 / (n + 1), -1.0))] += 1
+        ratio.append(n.sum() / (5 * t.size))
+        floor.append(abs(p["noise_free"][:, :5].mean(1).std(ddof=1) - t.std(ddof=1)) / t.std(ddof=1))
+    return {"time_ratio_mean": round(float(np.mean(ratio)), 3), "time_ratio_min": round(float(np.min(ratio)), 3),
+            "time_ratio_max": round(float(np.max(ratio)), 3),
+            "noise_free_fixed5_spread_rel_error": round(float(np.mean(floor)), 4)}
+
+
 def run(args: list[str]) -> dict:
     from leafprobe.fluorescence import load_protocol
     from leafprobe.sampling import Prior, SamplingPlan, decide, fit_posterior
@@ -305,21 +356,32 @@ def run(args: list[str]) -> dict:
         mean = stack.mean(0)
         se = stack.std(0, ddof=1) / np.sqrt(stack.shape[0])
         res = {}
+        f5_time = ref["sensor_s"]
         for col, key in ((2, "spread_rel_error"), (3, "ranking_1_minus_rho")):
             hit = np.flatnonzero(mean[:, col] <= ref[key] + 1e-12)
             t = float(mean[hit[0], 0]) if hit.size else None
             res[f"{key}_sensor_s_to_match_fixed5"] = t
-            res[f"{key}_time_ratio_to_fixed5"] = None if t is None else round(t / ref["sensor_s"], 3)
-            half = int(round(0.5 * ref["sensor_s"] / sensor_s)) - 1
+            res[f"{key}_time_ratio_to_fixed5"] = None if t is None else round(t / f5_time, 3)
+            # plant-level arrays (replicates averaged): the plants are the independent units
+            f5 = raw["fixed_5"][:, col].reshape(a.plants, a.replicates).mean(1)
+            curve = stack[:, :, col].reshape(a.plants, a.replicates, n).mean(1)
+            strict, fair = _match(curve, f5, stack[0, :, 0])
+            res[f"{key}_time_ratio_strict_stays"] = None if strict is None else round(strict / f5_time, 3)
+            res[f"{key}_time_ratio_fair"] = None if fair is None else round(fair / f5_time, 3)
+            boot = _bootstrap_match(curve, f5, stack[0, :, 0], np.random.default_rng(17))
+            res[f"{key}_time_ratio_fair_ci90"] = [None if v is None else round(v / f5_time, 3) for v in boot]
+            half = int(round(0.5 * f5_time / sensor_s)) - 1
             res[f"{key}_at_half_fixed5_time"] = round(float(mean[half, col]), 4)
             res[f"{key}_at_half_fixed5_time_se"] = round(float(se[half, col]), 4)
             # the same sensor time as each fixed_K (K locations on every leaf)
             res[f"{key}_at_fixed_K_time"] = {
                 f"fixed_{k}": round(float(mean[min(k * n_leaves, n) - 1, col]), 4) for k in range(1, 6)}
+            res[f"{key}_every_candidate"] = round(float(mean[-1, col]), 4)
             five = min(5 * n_leaves, n) - 1  # the same sensor time as the paper's policy: better error?
-            diff = stack[:, five, col] - raw["fixed_5"][:, col]  # paired: the same traces per run
+            diff = curve[:, five] - f5  # paired (the same traces), plant-level
             res[f"{key}_at_fixed5_time_minus_fixed5"] = round(float(diff.mean()), 4)
             res[f"{key}_at_fixed5_time_minus_fixed5_se"] = round(float(diff.std(ddof=1) / np.sqrt(diff.size)), 4)
+            res[f"{key}_at_fixed5_time_total_s"] = round(float(mean[five, 1]), 1)
         stops = {}
         for prec in PRECISIONS[name.split("_")[1]]:
             picks = []
@@ -333,6 +395,7 @@ def run(args: list[str]) -> dict:
         res["stop_at_precision"] = stops
         pol[name] = res
     out["policies"] = pol
+    out["spread_oracle"] = _oracle_spread(plants)
     out["placement"] = _placement(plants, a.devices)
     out["decision_overhead_large_s"] = _large_overhead(prior)
     ov = np.array(overhead)
