@@ -592,7 +592,8 @@ def _probe_adaptive(v: _Visit, targets: list[PlanTarget], protocol: Any, policy:
     The candidates are the plan's locations of every planned leaf (a plan without them: the centre
     and a circle, as the fixed policy measures, each checked in the stereo pair). Each decision is journaled
     (step ``decision``: the chosen leaf and location, or ``stop``, with the reason, the target's
-    uncertainty, the chosen step's cost and the time spent so far, seconds) before the robot moves;
+    uncertainty, the chosen step's cost and the time spent so far, seconds, and the remaining leaves
+    re-ordered as a tour from where the robot is: ``tour``, ``tour_mm``) before the robot moves;
     a location the stereo check rejects is journaled ``location-skipped``. The leg to a new leaf is
     routed from wherever the robot is (the plan's global leg when it starts there). On resume the
     policy continues from the traces on disk and never measures a location twice.
@@ -623,7 +624,8 @@ def _probe_adaptive(v: _Visit, targets: list[PlanTarget], protocol: Any, policy:
         out.decisions += 1
         v.journal.record("decision", leaf_id=None if d.stop else ids[d.leaf], location=None if d.stop else d.location,
                          stop=d.stop, reason=d.reason, uncertainty=float(d.uncertainty), cost_s=round(d.cost_s, 3),
-                         elapsed_s=round(elapsed, 3), n_measured=len(keys), overhead_s=round(decide_s, 4))
+                         elapsed_s=round(elapsed, 3), n_measured=len(keys), overhead_s=round(decide_s, 4),
+                         **({} if d.stop else {"tour": [ids[i] for i in d.tour], "tour_mm": round(d.tour_m * 1e3, 1)}))
         if d.stop:
             out.stop_reason = d.reason
             out.overhead_s.append(decide_s)

@@ -95,6 +95,8 @@ class JournalEvent(Record):
     elapsed_s: float | None = Field(None, ge=0, description="decision: sensor and travel time spent so far, s.")
     n_measured: int | None = Field(None, ge=0, description="decision: locations measured so far.")
     overhead_s: float | None = Field(None, ge=0, description="decision: the policy's own computing time for it, s.")
+    tour: list[int] | None = Field(None, description="decision: the re-planned order of the leaves still open, the chosen leaf first (a tour from where the sensor is).")
+    tour_mm: float | None = Field(None, ge=0, description="decision: length of that tour from where the sensor is, mm.")
     closed_by: Literal["policy"] | None = Field(None, description="done: the visit was closed by the adaptive policy's stop.")
 
     def to_line(self) -> bytes:

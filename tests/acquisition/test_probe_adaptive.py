@@ -60,6 +60,13 @@ def test_adaptive_probe_journals_each_decision_and_stops_at_the_budget(scan):
     assert len(traced) == len(set(traced)) == result["traces"] < candidates
     decisions = [e for e in events if e["step"] == "decision"]
     assert decisions[-1]["stop"] and len(decisions) == result["decisions"]
+    # each decision re-planned the remaining leaves as a tour from where the robot was: the chosen
+    # leaf first, every open leaf once, within the 1 s overhead
+    planned = {t["leaf_id"] for t in targets}
+    for e in decisions[:-1]:
+        assert e["tour"][0] == e["leaf_id"] and len(set(e["tour"])) == len(e["tour"]), e
+        assert set(e["tour"]) <= planned and e["tour_mm"] >= 0 and e["overhead_s"] <= 1.0
+    assert decisions[-1]["tour"] is None
 
 
 def test_adaptive_probe_stops_at_the_asked_precision(scan):
