@@ -32,11 +32,27 @@ with the trained prior; spread = :func:`leafprobe.sampling.spread`, ranking = po
   error-vs-sensor-time curve.
 
 Figures: per policy the mean sensor time, total time (with travel at 0.05 m/s and 10 s per leaf
-change) and mean errors (relative error of the spread, 1 - Spearman ρ of the ranking); for each
-adaptive policy the sensor time at which its mean error first reaches fixed_5's
-(``sensor_s_to_match_fixed5`` and its ratio to fixed_5's time), the error at half of fixed_5's
-sensor time and at each fixed_K's sensor time (same-time comparison), the stop rule's result at
-a few precisions, and the policy's overhead per decision (wall time of :func:`decide`; also the slowest of 5 decisions
+change; the adaptive policy orders the open leaves as a tour at each decision) and mean errors
+(relative error of the spread, 1 - Spearman ρ of the ranking); for each adaptive policy the time
+to "the same error" as fixed_5, as a ratio of fixed_5's sensor time, three ways:
+
+- ``time_ratio_to_fixed5``: the mean error over every run first at or below fixed_5's mean (the
+  earlier figure; a noisy curve crosses a noisy line early by chance);
+- ``time_ratio_strict_stays``: from then on the mean error stays at or below fixed_5's mean;
+- ``time_ratio_fair`` (the definition we report): from then on it stays within one standard error
+  of fixed_5's mean error, the standard error over plants (each plant's replicates averaged: the
+  plants are the independent units). That is how far a re-run of fixed_5 on new traces lands from
+  its own figure about two times in three: an error inside it cannot be told from fixed_5's.
+  ``time_ratio_fair_ci90``: its 5th-95th percentiles over plants resampled with replacement.
+
+Beside it: the error at half of fixed_5's sensor time and at each fixed_K's sensor time, the
+paired difference to fixed_5 at fixed_5's sensor time with its plant-level standard error (the
+"better error in the same time" figure), the error once every candidate is measured (the floor
+of more measuring), the stop rule's result at a few precisions; ``spread_oracle``: the least
+sensor time any allocation could match fixed_5's spread noise in if it knew every leaf's true
+value (the spread's variance is Σ d_i² σ²/n_i, so it measures leaves far from the plant mean
+more; 1 <= n_i <= the candidates), and the spread error left with every leaf measured noise-free at
+fixed_5's locations; and the policy's overhead per decision (wall time of :func:`decide`; also the slowest of 5 decisions
 on a 30-leaf x 20-location plant with 300 values, ``decision_overhead_large_s``); ``probe_on_twin``
 runs ``leafprobe probe`` with ``policy = "adaptive"`` on a small twin scan and reports each
 decision's wall time with the legs it re-routed. The within-leaf gradients of the twin
