@@ -115,7 +115,8 @@ class Decision:
     uncertainty : float
         The target's uncertainty now.
     cost_s : float
-        Sensor + travel time of the chosen measurement, seconds (0 when stopping).
+        Sensor + travel time of the chosen measurement (its leg and a leaf change; the detour the
+        score charges is not time spent), seconds (0 when stopping).
     tour : tuple of int
         The re-planned order of the leaves still open (indices into ``positions_m``), the chosen
         leaf first; empty when stopping.
@@ -218,19 +219,21 @@ def decide(plan: SamplingPlan, leaf: ArrayLike, location: ArrayLike, values: Arr
     # the location of each open leaf: keep its measured points balanced, then far apart, then near
     loc_choice = np.array([_next_location(plan, available[i], done[i], i, at_m) for i in open_leaves], dtype=np.int64)
     reps = pos[open_leaves, loc_choice]
-    travel = np.zeros(open_leaves.size)
+    travel = np.zeros(open_leaves.size)  # what the step takes: its leg (+ a leaf change), seconds
+    charged = np.zeros(open_leaves.size)  # what the score charges: the leg + its detour to the tour
     if at_m is not None:
         at = np.asarray(at_m, dtype=float)
-        travel = _tour_detours(at, reps) / plan.speed_m_s
-        if at_leaf is not None:
-            travel += np.where(open_leaves != at_leaf, plan.leaf_switch_s, 0.0)
+        switch = np.zeros(open_leaves.size) if at_leaf is None else np.where(open_leaves != at_leaf,
+                                                                              plan.leaf_switch_s, 0.0)
+        travel = np.linalg.norm(reps - at, axis=-1) / plan.speed_m_s + switch
+        charged = _tour_detours(at, reps) / plan.speed_m_s + switch
     cost = plan.sensor_s + travel
     fits = elapsed_s + cost <= plan.budget_s
     if not fits.any():
         return Decision(True, -1, -1, f"no measurement fits in the {plan.budget_s - elapsed_s:.0f} s left of the budget",
                         u_now)
     gain = u_now - _expected_after(post, open_leaves, plan.target)
-    score = np.where(fits, gain / cost, -np.inf)
+    score = np.where(fits, gain / (plan.sensor_s + charged), -np.inf)
     r = int(np.argmax(score))
     i = int(open_leaves[r])
     name = i if plan.leaf_ids is None else plan.leaf_ids[i]
