@@ -3,16 +3,31 @@
 At the photo pose the robot takes the leaf photo and a second one from a pose shifted 10-20 mm
 square to the boresight (``plan.json``'s ``stereo`` pose). For each planned measurement point X
 and the sensor axis d (out of the leaf, unit), the surface is searched along the line
-``X + t d``, ``|t| <= search_m``: every candidate is projected into both photos (the camera poses
-come from the CNC positions and gimbal angles through the head kinematics), and the candidate
-whose two patches agree best (normalised cross-correlation of grey patches about 3 mm wide on the
-leaf) is the surface, refined by a parabola through its neighbours. Only candidates that both
-photos see as plant (excess green, ExG = 2g - r - b above ``exg_threshold``) count. With a 15 mm
-baseline at 9 cm and 650 px focal length one pixel of disparity is 0.8 mm of depth.
+``X + t d``, ``|t| <= search_m``.
 
-``on_leaf`` tells whether the found point lies at least ``margin_m`` inside the green region of
-the first photo (every pixel within that radius is plant), i.e. the location is on a leaf and
-away from its edge.
+**Leaf at the target (the silhouette).** Both photos are segmented by colour (excess green,
+ExG = 2g - r - b above ``exg_threshold``, speckle removed by a 3 x 3 opening). A point is
+``on_leaf`` when, in each photo, a disk of radius ``margin_m`` lying wholly on the plant has its
+centre within ``pose_tol_m`` of the point's projection: the location is on a leaf and away from
+its edge, allowing for the photo's pose error (a real rig, and the twin's varied kinds, render
+from a pose a few millimetres and tenths of a degree off the reported one). A point over soil, or
+a leaf that has moved away, has no such disk and is refused.
+
+**Depth (the texture).** Every candidate ``X + t d`` is projected into both photos (the camera
+poses come from the CNC positions and gimbal angles through the head kinematics); the grey patch
+about ``patch_m`` wide around it in the first photo is compared (normalised cross-correlation,
+NCC) with the patches of the second photo along the candidate's epipolar line and up to
+``pair_tol_m`` across it, since the pair's relative pose error moves the match off the line.
+The best match (refined by a parabola through its neighbours along ``t``) gives ``t``.
+
+**How sure.** The offset of the best match across the epipolar line measures the pair's relative
+pose error, and an error of the same size along the line moves the depth by that many pixels of
+disparity: with a 15 mm baseline at 9 cm and 650 px focal length one pixel of disparity is
+0.8 mm of depth, and a 1 mm stop error of the second photo is 8 mm. The pair's across-line
+offset (the median over the points that match) gives the depth uncertainty ``sigma_m``; the
+depth is ``trusted`` when the match scores at least ``min_score`` and ``sigma_m <=
+max_sigma_m``. A point on the leaf without a trusted depth keeps the scan's surface (correction
+0); the caller sees ``trusted`` and never believes a large move from such a pair.
 """
 
 from __future__ import annotations
@@ -22,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 from leafprobe.geometry import CameraIntrinsics, CameraPose
 from leafprobe.perception import excess_green
@@ -36,36 +52,51 @@ class SurfaceCheck:
     Attributes
     ----------
     correction_m : (K,) ndarray
-        Signed distance (metres) along the axis from the planned point to the measured surface
-        (positive: the surface is higher, towards the sensor); NaN where no surface was found.
+        Signed distance (metres) along the axis from the planned point to the surface to use
+        (positive: the surface is higher, towards the sensor): the measured one where ``trusted``,
+        0 (the scan's surface) where the point is on a leaf but the depth is not trusted, NaN where
+        the point is not on a leaf.
     score : (K,) ndarray
         The best normalised cross-correlation (-1..1; NaN where no candidate was plant).
     on_leaf : (K,) bool ndarray
-        The found point is ``margin_m`` inside the plant region of the first photo.
+        Both photos show a leaf at the point, ``margin_m`` inside its edge (within the pose
+        tolerance).
+    measured_m : (K,) ndarray
+        The surface the pair measured along the axis, metres (NaN: no match), trusted or not.
+    sigma_m : (K,) ndarray
+        Uncertainty of ``measured_m`` from the pair's pose error, metres (NaN: no match).
+    trusted : (K,) bool ndarray
+        ``measured_m`` is used: a good match and ``sigma_m`` within the limit.
     """
 
     correction_m: NDArray[np.float64]
     score: NDArray[np.float64]
     on_leaf: NDArray[np.bool_]
+    measured_m: NDArray[np.float64]
+    sigma_m: NDArray[np.float64]
+    trusted: NDArray[np.bool_]
 
 
 def _grey(rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
     return rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 
-def _patches(img: NDArray[np.float32], uv: NDArray[np.float64], half: int) -> tuple[NDArray, NDArray[np.bool_]]:
-    """Patches (M, P, P) around the nearest pixels of ``uv`` (M, 2); and which lie inside the image."""
+def _patches(img: NDArray[np.float32], uv: NDArray[np.float64], half: int, stride: int = 1
+             ) -> tuple[NDArray, NDArray[np.bool_]]:
+    """Patches (M, P, P) around the nearest pixels of ``uv`` (M, 2), every ``stride``-th pixel; and
+    which lie inside the image."""
     h, w = img.shape
     c = np.rint(uv).astype(np.int64)
     ok = (c[:, 0] >= half) & (c[:, 0] < w - half) & (c[:, 1] >= half) & (c[:, 1] < h - half)
     c = np.clip(c, half, [w - half - 1, h - half - 1])
-    d = np.arange(-half, half + 1)
+    d = np.arange(-half, half + 1, stride)
     rows = c[:, 1, None, None] + d[None, :, None]
     cols = c[:, 0, None, None] + d[None, None, :]
     return img[rows, cols], ok
 
 
 def _ncc(a: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """NCC of patch stacks ``a`` (M, ...) and ``b`` (M, ...) (or ``a`` (1, ...) against all of ``b``)."""
     a = a.reshape(len(a), -1).astype(np.float64)
     b = b.reshape(len(b), -1).astype(np.float64)
     a = a - a.mean(axis=1, keepdims=True)
@@ -74,10 +105,31 @@ def _ncc(a: NDArray, b: NDArray) -> NDArray[np.float64]:
     return np.where(den > 1e-9, (a * b).sum(axis=1) / np.maximum(den, 1e-12), -1.0)
 
 
+def _plant_mask(rgb: NDArray[np.uint8], exg_threshold: float) -> NDArray[np.bool_]:
+    """Plant pixels of a photo: excess green above the threshold, isolated specks (soil) removed."""
+    return ndimage.binary_opening(excess_green(rgb, dark_floor=45) > exg_threshold, structure=np.ones((3, 3), bool))
+
+
+def _leaf_near(mask: NDArray[np.bool_], uv: NDArray[np.float64], r: int, tol: int) -> bool:
+    """Whether a disk of radius ``r`` px wholly on ``mask`` has its centre within ``tol`` px of ``uv``."""
+    h, w = mask.shape
+    u0, v0 = int(round(float(uv[0]))), int(round(float(uv[1])))
+    m = r + tol + 1
+    if not (0 <= u0 < w and 0 <= v0 < h):
+        return False
+    win = np.zeros((2 * m + 1, 2 * m + 1), dtype=bool)  # outside the image counts as not plant
+    y0, y1, x0, x1 = max(0, v0 - m), min(h, v0 + m + 1), max(0, u0 - m), min(w, u0 + m + 1)
+    win[y0 - (v0 - m):y1 - (v0 - m), x0 - (u0 - m):x1 - (u0 - m)] = mask[y0:y1, x0:x1]
+    inside = ndimage.distance_transform_edt(win) > r  # the disk of radius r about the pixel is plant
+    yy, xx = np.mgrid[-m:m + 1, -m:m + 1]
+    return bool(np.any(inside & (xx * xx + yy * yy <= tol * tol)))
+
+
 def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose2: CameraPose,
                        intrinsics: CameraIntrinsics, points: ArrayLike, axis: ArrayLike, *,
                        search_m: float = 0.015, step_m: float = 0.0005, patch_m: float = 0.003,
-                       margin_m: float = 0.003, exg_threshold: float = 0.12, min_score: float = 0.5
+                       margin_m: float = 0.003, exg_threshold: float = 0.12, min_score: float = 0.5,
+                       pose_tol_m: float = 0.003, pair_tol_m: float = 0.005, max_sigma_m: float = 0.0015
                        ) -> SurfaceCheck:
     """Measure the leaf surface along the sensor axis at each point (see the module docstring).
 
@@ -86,7 +138,7 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
     rgb1, rgb2 : (H, W, 3) uint8 array_like
         The leaf photo and its stereo partner.
     pose1, pose2 : CameraPose
-        Their world-to-camera poses.
+        Their world-to-camera poses (as the rig reports them).
     intrinsics : CameraIntrinsics
         The camera at the photos' resolution (pixels).
     points : (K, 3) array_like
@@ -98,25 +150,37 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
     patch_m : float
         Width of the compared patches on the leaf, metres.
     margin_m : float
-        Distance from the plant region's edge for ``on_leaf``, metres.
+        Distance from the leaf's edge for ``on_leaf``, metres.
     exg_threshold : float
         Excess-green threshold of plant pixels.
     min_score : float
-        Below this correlation no surface is found (NaN correction).
+        Below this correlation the depth is not trusted.
+    pose_tol_m : float
+        How far (metres, at the leaf) a photo's view may be off its reported pose for ``on_leaf``.
+    pair_tol_m : float
+        How far (metres, at the leaf) the match may lie off the epipolar line.
+    max_sigma_m : float
+        Largest depth uncertainty that is trusted, metres.
+
+    Returns
+    -------
+    SurfaceCheck
     """
     img1 = np.asarray(rgb1, dtype=np.uint8)
     img2 = np.asarray(rgb2, dtype=np.uint8)
     g1, g2 = _grey(img1), _grey(img2)
-    m1 = excess_green(img1, dark_floor=45) > exg_threshold
-    m2 = excess_green(img2, dark_floor=45) > exg_threshold
+    m1, m2 = _plant_mask(img1, exg_threshold), _plant_mask(img2, exg_threshold)
     X = np.atleast_2d(np.asarray(points, dtype=float))
     d = np.asarray(axis, dtype=float)
     d = d / np.linalg.norm(d)
     t = np.arange(-search_m, search_m + 0.5 * step_m, step_m)
     f = 0.5 * (intrinsics.fx + intrinsics.fy)
-    corr = np.full(len(X), np.nan)
-    score = np.full(len(X), np.nan)
-    on_leaf = np.zeros(len(X), dtype=bool)
+    K = len(X)
+    found = np.full(K, np.nan)
+    score = np.full(K, np.nan)
+    across = np.full(K, np.nan)  # px off the epipolar line of the best match
+    px_per_m = np.full(K, np.nan)  # disparity change per metre along the axis
+    zc = np.full(K, np.nan)
     h, w = m1.shape
     for k, x in enumerate(X):
         Y = x[None] + t[:, None] * d[None]
@@ -124,31 +188,53 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
         uv2, z2 = pose2.project(Y, intrinsics)
         if not (np.all(z1 > 0) and np.all(z2 > 0)):
             continue
-        half = max(2, int(round(0.5 * f * patch_m / float(np.median(z1)))))
-        p1, ok1 = _patches(g1, uv1, half)
-        p2, ok2 = _patches(g2, uv2, half)
+        zc[k] = float(np.median(z1))
+        half = max(2, int(round(0.5 * f * patch_m / zc[k])))
+        disp = uv2 - uv1
+        line = (disp[-1] - disp[0]) / (t[-1] - t[0])
+        px_per_m[k] = float(np.linalg.norm(line))
+        if px_per_m[k] < 1e-6:
+            continue
+        perp = np.array([-line[1], line[0]]) / px_per_m[k]
+        R = max(1, int(math.ceil(f * pair_tol_m / zc[k])))
+        offs = np.arange(-R, R + 1, dtype=float)
+        stride = 2 if half > 6 else 1  # every other pixel of a large patch: the same match, 4 x faster
+        p1, ok1 = _patches(g1, uv1, half, stride)  # (T, P, P)
+        uv2o = uv2[:, None, :] + offs[None, :, None] * perp[None, None, :]  # (T, O, 2)
+        p2, ok2 = _patches(g2, uv2o.reshape(-1, 2), half, stride)
         c1 = np.clip(np.rint(uv1).astype(int), 0, [w - 1, h - 1])
-        c2 = np.clip(np.rint(uv2).astype(int), 0, [w - 1, h - 1])
-        green = m1[c1[:, 1], c1[:, 0]] & m2[c2[:, 1], c2[:, 0]] & ok1 & ok2
+        c2 = np.clip(np.rint(uv2o.reshape(-1, 2)).astype(int), 0, [w - 1, h - 1])
+        green = (m1[c1[:, 1], c1[:, 0]] & ok1)[:, None] & (m2[c2[:, 1], c2[:, 0]] & ok2).reshape(len(t), len(offs))
         if not green.any():
             continue
-        s = np.where(green, _ncc(p1, p2), -np.inf)
-        j = int(np.argmax(s))
-        score[k] = float(s[j])
-        if s[j] < min_score:
-            continue
+        s = _ncc(np.repeat(p1, len(offs), axis=0), p2).reshape(len(t), len(offs))
+        s = np.where(green, s, -np.inf)
+        j, o = np.unravel_index(int(np.argmax(s)), s.shape)
+        score[k] = float(s[j, o])
+        across[k] = float(offs[o])
         tj = float(t[j])
-        if 0 < j < len(t) - 1 and np.isfinite(s[j - 1]) and np.isfinite(s[j + 1]):
-            den = s[j - 1] - 2 * s[j] + s[j + 1]
+        col = s[:, o]
+        if 0 < j < len(t) - 1 and np.isfinite(col[j - 1]) and np.isfinite(col[j + 1]):
+            den = col[j - 1] - 2 * col[j] + col[j + 1]
             if den < 0:
-                tj += float(np.clip(0.5 * (s[j - 1] - s[j + 1]) / den, -1, 1)) * step_m
-        corr[k] = tj
-        # on a leaf, margin_m inside its green region of the first photo
-        uv, z = pose1.project((x + tj * d)[None], intrinsics)
-        r = max(1, int(math.ceil(f * margin_m / float(z[0]))))
-        u0, v0 = int(round(uv[0, 0])), int(round(uv[0, 1]))
-        if r <= u0 < w - r and r <= v0 < h - r:
-            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-            disk = xx * xx + yy * yy <= r * r
-            on_leaf[k] = bool(np.all(m1[v0 - r:v0 + r + 1, u0 - r:u0 + r + 1][disk]))
-    return SurfaceCheck(corr, score, on_leaf)
+                tj += float(np.clip(0.5 * (col[j - 1] - col[j + 1]) / den, -1, 1)) * step_m
+        # a best match at the end of the window or of the across-line search is no measurement
+        if 0 < j < len(t) - 1 and abs(offs[o]) < R:
+            found[k] = tj
+    good = np.isfinite(found) & (score >= min_score)
+    # the pair's pose error is common to its points: the median across-line offset of the good ones
+    pair_across = float(np.median(np.abs(across[good]))) if good.any() else np.inf
+    sigma = np.where(np.isfinite(found), np.hypot(pair_across, 1.0) / px_per_m, np.nan)
+    trusted = good & (sigma <= max_sigma_m)
+    corr = np.where(trusted, found, 0.0)
+    on_leaf = np.zeros(K, dtype=bool)
+    for k, x in enumerate(X):
+        if not np.isfinite(zc[k]):
+            continue
+        p = (x + corr[k] * d)[None]
+        r = max(1, int(math.ceil(f * margin_m / zc[k])))
+        tol = int(math.ceil(f * pose_tol_m / zc[k]))
+        on_leaf[k] = all(_leaf_near(m, pose.project(p, intrinsics)[0][0], r, tol)
+                         for m, pose in ((m1, pose1), (m2, pose2)))
+    corr = np.where(on_leaf, corr, np.nan)
+    return SurfaceCheck(corr, score, on_leaf, found, sigma, trusted)

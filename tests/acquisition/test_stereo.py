@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
 
 import numpy as np
 import pytest
+import trimesh
 
 from leafprobe.acquisition import run_probe
 from leafprobe.acquisition._journal import Journal
@@ -16,6 +18,7 @@ from leafprobe.config import Config
 from leafprobe.artifacts import read_plan
 from leafprobe.planning import plan
 from leafprobe.planning._poses import facing_angles
+from leafprobe.sim.render import Renderer
 from leafprobe.sim.twin import DigitalTwin
 from leafprobe.store import MEASUREMENTS, open_scan
 from leafprobe.testing import make_test_scan
@@ -50,6 +53,90 @@ def test_stereo_pair_finds_the_surface_along_the_axis():
     assert check.correction_m[1] == pytest.approx(-0.003, abs=0.001)
     assert check.on_leaf[0] and check.on_leaf[1]
     assert not check.on_leaf[2]
+
+
+def _grabbed_pair(twin, c, n, kin):
+    """As :func:`_pair`, but grabbed from the twin's state: with the kind's camera-pose error (the
+    reported poses are the nominal ones, the pictures come from the perturbed ones)."""
+    pan, tilt = facing_angles(n)
+    g = c + 0.115 * n
+    lvec = np.array([-math.sin(pan), math.cos(pan), 0.0])
+    out = []
+    for p in (g, g + 0.015 * lvec):
+        cnc, ang = kin.cnc_position(p), kin.device_angles(pan, tilt)
+        twin.set_position(cnc)
+        twin.set_angles(*ang)
+        out += [twin.grab(), kin.camera_pose(cnc, *ang)]
+    return out
+
+
+def _surface(plant, points, n):
+    """True signed distance (metres) along n from each point to the plant surface above or below it."""
+    pts = np.atleast_2d(points)
+    hit, ray, _ = plant.mesh.ray.intersects_location(pts + 0.03 * n, np.tile(-n, (len(pts), 1)), multiple_hits=False)
+    t = np.full(len(pts), np.nan)
+    t[ray] = 0.03 - np.linalg.norm(hit - (pts[ray] + 0.03 * n), axis=1)
+    return t
+
+
+def _seedling_leaf(cfg, variation):
+    twin = DigitalTwin.from_config(cfg, plant="seedling", seed=500, leaves=8, variation=variation)
+    leaf = max(twin.plant.leaves, key=lambda l: l.centroid_m[2])  # the stem-tip leaf: nothing in front
+    n = np.asarray(leaf.normal, dtype=float)
+    c = np.asarray(leaf.centroid_m, dtype=float)
+    c = c + _surface(twin.plant, c, n)[0] * n  # on its true upper surface
+    return twin, c, n
+
+
+@pytest.mark.parametrize("variation", [False, True], ids=["exact_poses", "pose_error"])
+def test_a_small_seedling_leaf_is_found_in_the_pair_and_a_depth_it_cannot_see_is_not_believed(variation):
+    """The seedling's stem-tip leaf (a small leaf, few pixels of texture): with exact poses the pair
+    measures the surface; with the kind's pose error (a photo lands up to 30 px off its reported
+    pose) the match lies off the epipolar line, the pair says its depth is unsure and keeps the
+    scan's surface, and still finds the leaf at the target (its silhouette, in both photos)."""
+    cfg = Config.model_validate({"rig": {"intrinsics": INTR}})
+    twin, c, n = _seedling_leaf(cfg, variation)
+    kin = cfg.rig.kinematics.to_kinematics()
+    rgb1, pose1, rgb2, pose2 = _grabbed_pair(twin, c, n, kin)
+    points = [c, c - 0.003 * n]  # on the surface, 3 mm below it
+    check = surface_along_axis(rgb1, pose1, rgb2, pose2, twin.intrinsics, points, n)
+    assert check.on_leaf.all()
+    truth = np.array([0.0, 0.003])
+    if not variation:
+        assert check.trusted.all() and (check.sigma_m <= 0.0015).all()
+        np.testing.assert_allclose(check.correction_m, truth, atol=0.001)
+    else:
+        assert not check.trusted.any() and (check.sigma_m > 0.0015).all()
+        np.testing.assert_array_equal(check.correction_m, [0.0, 0.0])  # the scan's surface: no blind move
+
+
+@pytest.mark.parametrize("variation", [False, True], ids=["exact_poses", "pose_error"])
+def test_a_target_where_the_photos_show_no_leaf_is_refused(variation):
+    """Over the soil beside the leaf, over the edge of the leaf, and the leaf taken away: refused
+    (no correction), though the photo's pose error is allowed for."""
+    cfg = Config.model_validate({"rig": {"intrinsics": INTR}})
+    twin, c, n = _seedling_leaf(cfg, variation)
+    kin = cfg.rig.kinematics.to_kinematics()
+    side = np.cross(n, [0, 0, 1.0])
+    side /= np.linalg.norm(side)
+    beyond = c.copy()
+    while np.isfinite(_surface(twin.plant, beyond, n)[0]):
+        beyond = beyond + 0.001 * side  # walk off the leaf ...
+    points = [c + 0.12 * side, beyond + 0.001 * side]  # ... 12 cm beside it; 1 mm beyond its edge
+    rgb1, pose1, rgb2, pose2 = _grabbed_pair(twin, c, n, kin)
+    check = surface_along_axis(rgb1, pose1, rgb2, pose2, twin.intrinsics, points, n)
+    assert not check.on_leaf.any() and np.isnan(check.correction_m).all()
+    # the same target with the leaf gone (its blade moved 10 cm away): no leaf at the target
+    leaf = max(twin.plant.leaves, key=lambda l: l.centroid_m[2])
+    idx = np.unique(np.asarray(twin.plant.mesh.faces)[twin.plant.face_leaf_id == leaf.id])
+    v = np.array(twin.plant.mesh.vertices)
+    v[idx] += 0.1 * side
+    twin.plant = dataclasses.replace(twin.plant, mesh=trimesh.Trimesh(v, twin.plant.mesh.faces, process=False))
+    twin.renderer = Renderer(twin.plant, texture_seed=twin.plant.seed, light_dir=twin.variation.light_dir,
+                             ambient=twin.variation.ambient)
+    rgb1, pose1, rgb2, pose2 = _grabbed_pair(twin, c, n, kin)
+    gone = surface_along_axis(rgb1, pose1, rgb2, pose2, twin.intrinsics, [c], n)
+    assert not gone.on_leaf[0] and np.isnan(gone.correction_m[0])
 
 
 @pytest.fixture(scope="module")
