@@ -24,10 +24,12 @@ The best match (refined by a parabola through its neighbours along ``t``) gives 
 pose error, and an error of the same size along the line moves the depth by that many pixels of
 disparity: with a 15 mm baseline at 9 cm and 650 px focal length one pixel of disparity is
 0.8 mm of depth, and a 1 mm stop error of the second photo is 8 mm. The pair's across-line
-offset (the median over the points that match) gives the depth uncertainty ``sigma_m``; the
-depth is ``trusted`` when the match scores at least ``min_score`` and ``sigma_m <=
-max_sigma_m``. A point on the leaf without a trusted depth keeps the scan's surface (correction
-0); the caller sees ``trusted`` and never believes a large move from such a pair.
+offset (the median over the points that match) gives the depth uncertainty ``sigma_m``. A pair
+is sure when ``sigma_m <= max_sigma_m``; its points whose match scores at least ``min_score``
+are ``trusted`` and corrected to the surface found (a best match at the end of the window means
+the surface lies beyond it: the caller sees a correction beyond its limit), the others get no
+correction (NaN: not measured). An unsure pair keeps the scan's surface (correction 0) at every
+point on a leaf: the caller never believes a move such a pair cannot see.
 """
 
 from __future__ import annotations
@@ -53,20 +55,23 @@ class SurfaceCheck:
     ----------
     correction_m : (K,) ndarray
         Signed distance (metres) along the axis from the planned point to the surface to use
-        (positive: the surface is higher, towards the sensor): the measured one where ``trusted``,
-        0 (the scan's surface) where the point is on a leaf but the depth is not trusted, NaN where
-        the point is not on a leaf.
+        (positive: the surface is higher, towards the sensor). A sure pair (its depth
+        uncertainty within the limit): the measured surface where ``trusted`` (at the end of the
+        window when the surface lies beyond it), NaN where it found none. An unsure pair: 0, the
+        scan's surface. NaN wherever the point is not ``on_leaf``.
     score : (K,) ndarray
         The best normalised cross-correlation (-1..1; NaN where no candidate was plant).
     on_leaf : (K,) bool ndarray
         Both photos show a leaf at the point, ``margin_m`` inside its edge (within the pose
         tolerance).
     measured_m : (K,) ndarray
-        The surface the pair measured along the axis, metres (NaN: no match), trusted or not.
+        The surface the pair measured along the axis, metres, trusted or not (NaN: no good match
+        inside the window).
     sigma_m : (K,) ndarray
         Uncertainty of ``measured_m`` from the pair's pose error, metres (NaN: no match).
     trusted : (K,) bool ndarray
-        ``measured_m`` is used: a good match and ``sigma_m`` within the limit.
+        The point's depth is used: a good match (score, not at the end of the across-line search)
+        in a pair whose ``sigma_m`` is within the limit.
     """
 
     correction_m: NDArray[np.float64]
@@ -176,7 +181,9 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
     t = np.arange(-search_m, search_m + 0.5 * step_m, step_m)
     f = 0.5 * (intrinsics.fx + intrinsics.fy)
     K = len(X)
-    found = np.full(K, np.nan)
+    best = np.full(K, np.nan)  # the best match along the axis, metres
+    inner = np.zeros(K, dtype=bool)
+    off_edge = np.zeros(K, dtype=bool)
     score = np.full(K, np.nan)
     across = np.full(K, np.nan)  # px off the epipolar line of the best match
     px_per_m = np.full(K, np.nan)  # disparity change per metre along the axis
@@ -218,23 +225,26 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
             den = col[j - 1] - 2 * col[j] + col[j + 1]
             if den < 0:
                 tj += float(np.clip(0.5 * (col[j - 1] - col[j + 1]) / den, -1, 1)) * step_m
-        # a best match at the end of the window or of the across-line search is no measurement
-        if 0 < j < len(t) - 1 and abs(offs[o]) < R:
-            found[k] = tj
-    good = np.isfinite(found) & (score >= min_score)
+        best[k] = tj
+        inner[k] = 0 < j < len(t) - 1  # a best match at the end of the window: the surface is beyond it
+        off_edge[k] = abs(offs[o]) >= R  # ... at the end of the across-line search: no match
+    good = np.isfinite(best) & (score >= min_score) & ~off_edge
     # the pair's pose error is common to its points: the median across-line offset of the good ones
     pair_across = float(np.median(np.abs(across[good]))) if good.any() else np.inf
-    sigma = np.where(np.isfinite(found), np.hypot(pair_across, 1.0) / px_per_m, np.nan)
-    trusted = good & (sigma <= max_sigma_m)
-    corr = np.where(trusted, found, 0.0)
+    sigma = np.where(np.isfinite(best), np.hypot(pair_across, 1.0) / px_per_m, np.nan)
+    sure = bool(good.any()) and float(np.max(sigma[good])) <= max_sigma_m
+    trusted = good & sure
+    # a sure pair: its surface (NaN where it found none); an unsure one: the scan's surface
+    corr = np.where(trusted, best, np.nan) if sure else np.zeros(K)
     on_leaf = np.zeros(K, dtype=bool)
     for k, x in enumerate(X):
         if not np.isfinite(zc[k]):
             continue
-        p = (x + corr[k] * d)[None]
+        p = (x + np.nan_to_num(corr[k]) * d)[None]
         r = max(1, int(math.ceil(f * margin_m / zc[k])))
         tol = int(math.ceil(f * pose_tol_m / zc[k]))
         on_leaf[k] = all(_leaf_near(m, pose.project(p, intrinsics)[0][0], r, tol)
                          for m, pose in ((m1, pose1), (m2, pose2)))
     corr = np.where(on_leaf, corr, np.nan)
+    found = np.where(good & inner, best, np.nan)
     return SurfaceCheck(corr, score, on_leaf, found, sigma, trusted)
