@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from leafprobe.cli import app
@@ -25,34 +26,39 @@ settle_s = 0
 """
 
 
-def test_demo_runs_every_stage_and_separates_stressed_leaves(tmp_path):
+def _demo(tmp_path, *args):
     cfg = tmp_path / "fast.toml"
     cfg.write_text(FAST)
-    r = CliRunner().invoke(app, ["demo", str(tmp_path / "db"), "--seed", "3", "--views", "40",
+    r = CliRunner().invoke(app, ["demo", str(tmp_path / "db"), *args, "--views", "40",
                                  "--scan-id", "demo", "--config", str(cfg), "--json"])
     assert r.exit_code == 0, r.output
-    out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(out["seconds"]) == set(STAGES)
-    assert out["evaluate"]["recall"] >= 0.8, out["evaluate"]
-    rows = out["leaves"]
-    # every found leaf is measured, refused by the planner with a reason, or skipped at the leaf
-    # with a flag (the stereo check found no leaf where it should be)
-    flagged = out["probe"]["flagged"]
-    assert len(rows) + len(out["plan"]["unreachable"]) + len(flagged) == out["evaluate"]["leaves_found"]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _probes_every_leaf_it_can_reach_and_none_off_the_leaf(out, scan_dir):
+    """Every found leaf is measured or refused by the planner with a reason; no planned leaf is
+    skipped at the leaf; every trace faced one true leaf at a true gap of 1-6 mm."""
     assert all(u["reason"] for u in out["plan"]["unreachable"])
-    assert set(flagged.values()) <= {"no_leaf_at_target", "leaf_moved"}
-    assert len(out["probe"]["measured"]) == len(out["plan"]["targets"]) - len(flagged)
-    # none off the leaf: every trace faced one true leaf at a true gap of 1-6 mm
-    scan_dir = tmp_path / "db" / "demo"
+    assert out["probe"]["flagged"] == {}, out["probe"]["flagged"]
+    assert sorted(out["probe"]["measured"]) == sorted(out["plan"]["targets"])
+    assert len(out["plan"]["targets"]) + len(out["plan"]["unreachable"]) == out["evaluate"]["leaves_found"]
     by_leaf = {}
     for f in sorted((scan_dir / "measurements").glob("leaf*_loc*.json")):
         meta = json.loads(f.read_text())["metadata"]
         by_leaf.setdefault(f.name.split("_")[0], []).append(meta)
-    assert len(by_leaf) == len(out["probe"]["measured"])
+    assert len(by_leaf) == len(out["probe"]["measured"]) > 0
     for leaf, metas in by_leaf.items():
         hit = {m["sim_leaf_id"] for m in metas}
         assert len(hit) == 1 and None not in hit and -1 not in hit, (leaf, metas)
         assert all(1.0 <= m["sim_gap_mm"] <= 6.0 for m in metas), (leaf, metas)
+
+
+def test_demo_runs_every_stage_and_separates_stressed_leaves(tmp_path):
+    out = _demo(tmp_path, "--seed", "3")
+    assert set(out["seconds"]) == set(STAGES)
+    assert out["evaluate"]["recall"] >= 0.8, out["evaluate"]
+    rows = out["leaves"]
+    _probes_every_leaf_it_can_reach_and_none_off_the_leaf(out, tmp_path / "db" / "demo")
     assert len(rows) >= 0.5 * out["evaluate"]["leaves_true"]
     assert all(row["stress_ratio"] is not None for row in rows)
     assert all(row["true_leaf"] is not None for row in rows), "the sensor faced no leaf at some target"
@@ -64,3 +70,12 @@ def test_demo_runs_every_stage_and_separates_stressed_leaves(tmp_path):
     for fileset in ("images", "masks", "cameras", "pointcloud", "leaves", "plan", "measurements", "analysis"):
         assert (scan / fileset).is_dir(), fileset
     assert np.isfinite(out["plan"]["path_length_m"])
+
+
+@pytest.mark.slow
+def test_the_seedling_demo_probes_every_leaf_it_can_reach_despite_the_photos_pose_error(tmp_path):
+    """A seedling twin renders from poses a few millimetres off the reported ones (its small leaves
+    at the stem tip failed the old stereo check): every planned leaf is still confirmed in the
+    photos and measured on the leaf."""
+    out = _demo(tmp_path, "--plant", "seedling", "--seed", "3")
+    _probes_every_leaf_it_can_reach_and_none_off_the_leaf(out, tmp_path / "db" / "demo")
