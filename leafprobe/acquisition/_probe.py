@@ -22,9 +22,13 @@ leg (``kind`` -> ``to_pose``)   then
 ``global`` -> ``home``          (after the last leaf)
 ==============================  ===========================================================
 
-**Closed loop.** A location whose surface is not found in the stereo pair, is not on a leaf
-(``margin`` inside the green region) or needs a correction beyond ``max_correction_m`` is not
-measured; when that happens to the target location (the first) the leaf is skipped with the flag
+**Closed loop.** The stereo pair confirms the leaf under every location (its silhouette in both
+photos, allowing for the photos' pose error) and measures the surface along the sensor axis; a
+pair whose relative pose error is too large to tell the depth (the twin's varied kinds, a
+worn rig) keeps the scan's surface and says so (``trusted`` in the journal's ``surface`` event,
+``stereo_trusted`` in the trace metadata), and never sees a move it cannot measure. A location
+that is not on a leaf, whose surface a sure pair did not find, or that needs a correction beyond
+``max_correction_m`` is not measured; when that happens to the target location (the first) the leaf is skipped with the flag
 (``no_leaf_at_target`` or ``leaf_moved``), journaled as ``skipped``, and the robot backs out:
 it never approaches blindly. Each trace's metadata records its ``correction_mm``. On the twin the
 simulated sensor casts its ray into the (possibly moved) plant, so each trace's ``sim_gap_mm``
@@ -704,6 +708,7 @@ class _LeafRun:
         self.correction = None  # (K,) metres along the sensor axis, NaN = not measured
         self.moved = None  # (K,) metres: where a re-planned leaf's surface was found (recorded with the traces)
         self.final = None  # the re-planned last leg (gimbal centres), photo pose -> sensor pose
+        self.trusted = None  # (K,) bool: the stereo pair measured the surface there (else the scan's is kept)
 
     def _shoot(self, name: str, pose: HeadPose) -> None:
         from leafprobe.io import encode_jpeg
@@ -773,13 +778,26 @@ class _LeafRun:
         se = self.target.sensor
         return boresight(se.pan, se.tilt)  # at the sensor angles the boresight points out of the leaf
 
+    def _trusted_at(self, k: int) -> bool | None:
+        """Whether the stereo pair measured the surface of location ``k`` (None: no stereo check)."""
+        if self.moved is not None:
+            return True  # re-planned at the surface a sure pair found
+        if self.trusted is None or k >= len(self.trusted):
+            return None
+        return bool(self.trusted[k])
+
     def corrections_mm(self) -> list[float | None]:
         if self.correction is None:
             return []
         return [None if not np.isfinite(c) else round(float(c) * 1000.0, 3) for c in self.correction]
 
     def correct(self, *, stereo: bool) -> str | None:
-        """Measure the surface under every location; the flag that skips the leaf, or None."""
+        """Measure the surface under every location; the flag that skips the leaf, or None.
+
+        A location is measured at the surface the pair found when the pair is sure of it, at the
+        scan's surface when the pair cannot tell the depth (its pose error; the leaf is still
+        confirmed in both photos), and not at all where the photos show no leaf or a sure pair
+        found no surface (:func:`leafprobe.acquisition._stereo.surface_along_axis`)."""
         if not stereo or len(self.images) < 2:
             return None
         from leafprobe.acquisition._stereo import surface_along_axis
@@ -792,9 +810,11 @@ class _LeafRun:
         bad = ~np.isfinite(c) | ~check.on_leaf | (np.abs(np.nan_to_num(c, nan=np.inf)) > self.max_correction_m)
         c[bad] = np.nan
         self.correction = c
+        self.trusted = check.trusted
         self.journal.record("surface", leaf_id=self.leaf_id, attempt=self.attempt,
                             corrections_mm=self.corrections_mm(), on_leaf=check.on_leaf.tolist(),
-                            score=[None if not np.isfinite(v) else round(float(v), 3) for v in check.score])
+                            score=_rounded(check.score, 1.0, 3), measured_mm=_rounded(check.measured_m, 1000.0, 3),
+                            sigma_mm=_rounded(check.sigma_m, 1000.0, 2), trusted=check.trusted.tolist())
         if np.isfinite(c[0]):
             return None
         if not check.on_leaf[0] or not np.isfinite(check.correction_m[0]):
@@ -873,7 +893,8 @@ class _LeafRun:
                 TraceMetadata(leaf_id=self.leaf_id, location=k, offset_m=(goal - sensor_g).tolist(), protocol=name,
                               gap_mm=gaps[k], correction_mm=round(float(corr[k] if self.moved is None else self.moved[k])
                                                                  * 1000.0, 3), location_m=spot,
-                              replanned=self.moved is not None, session=self.journal.session, attempt=self.attempt)))
+                              replanned=self.moved is not None, stereo_trusted=self._trusted_at(k if locs else 0),
+                              session=self.journal.session, attempt=self.attempt)))
             self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)
             count += 1
         if hop > 0:
@@ -908,10 +929,15 @@ class _LeafRun:
         self.scan.append_file(MEASUREMENTS, file_id, trace.to_json().encode("utf-8"), "json", trace_metadata(
             TraceMetadata(leaf_id=self.leaf_id, location=k, offset_m=offset, protocol=getattr(protocol, "name", str(protocol)),
                           gap_mm=locs[k].gap_mm, correction_mm=round(float(corr) * 1000.0, 3), location_m=spot,
-                          session=self.journal.session, attempt=self.attempt)))
+                          stereo_trusted=self._trusted_at(k), session=self.journal.session, attempt=self.attempt)))
         self.journal.record("trace", leaf_id=self.leaf_id, attempt=self.attempt, location=k, file=file_id)
         rig.cnc.move_to(kin.cnc_position(goal + hop * axis), speed=self.speed)
         return trace
+
+
+def _rounded(values: NDArray[np.float64], scale: float, digits: int) -> list[float | None]:
+    """``values * scale`` rounded, for the journal (None where not finite)."""
+    return [None if not np.isfinite(v) else round(float(v) * scale, digits) for v in values]
 
 
 def _travel(rig: Any, kinematics: HeadKinematics, gimbal_path: NDArray[np.float64], speed: float | None) -> None:

@@ -59,6 +59,7 @@ class TraceMetadata(Artifact):
     gap_mm: float | None = Field(None, description="Planned sensor gap, mm.")
     correction_mm: float | None = Field(None, description="Stereo correction along the sensor axis, mm (for a re-planned leaf: the move the stereo pair found).")
     replanned: bool | None = Field(None, description="The leaf was seen moved beyond the limit and its approach planned again.")
+    stereo_trusted: bool | None = Field(None, description="The stereo pair measured the surface here (false: it could not, and the scan's surface was kept).")
     session: str | None = Field(None, description="Probe session id (journal).")
     attempt: int | None = Field(None, ge=1, description="Visit of the leaf (1 = first).")
 
@@ -83,6 +84,9 @@ class JournalEvent(Record):
     corrections_mm: list[float | None] | None = Field(None, description="surface, skipped: stereo corrections per location, mm.")
     on_leaf: list[bool] | None = Field(None, description="surface: whether each location lies on the leaf in the photos.")
     score: list[float | None] | None = Field(None, description="surface: stereo match score per location.")
+    measured_mm: list[float | None] | None = Field(None, description="surface: the surface the stereo pair measured per location, trusted or not, mm along the sensor axis (null: no match).")
+    sigma_mm: list[float | None] | None = Field(None, description="surface: its uncertainty from the pair's pose error, mm (null: no match).")
+    trusted: list[bool] | None = Field(None, description="surface: whether each measured surface was used (else the scan's surface, or none).")
     flag: str | None = Field(None, description="skipped: why (no_leaf_at_target, leaf_moved).")
     moved_mm: list[float | None] | None = Field(None, description="replanned: the move the stereo pair found under each location, mm.")
     sensor: dict[str, Any] | None = Field(None, description="replanned: the new sensor pose (position m, pan and tilt rad).")

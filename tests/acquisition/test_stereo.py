@@ -184,6 +184,7 @@ def test_moved_leaves_are_measured_on_the_leaf_or_skipped_with_a_flag(segmented_
         assert len({md["sim_leaf_id"] for _, md in rows}) == 1 and rows[0][1]["sim_leaf_id"] >= 0
         assert all(1.0 <= md["sim_gap_mm"] <= 6.0 for _, md in rows), rows
         corrections += [abs(meta["correction_mm"]) for meta, _ in rows]
+        assert all(meta["stereo_trusted"] for meta, _ in rows)  # the pilea's photos: exact poses, a sure pair
     assert max(corrections) > 0.5  # the leaves did move and the poses were corrected
     steps = [e["step"] for e in Journal.open(scan, "check").events]
     assert steps.count("stereo") == steps.count("surface") == len(planned)
