@@ -28,8 +28,10 @@ offset (the median over the points that match) gives the depth uncertainty ``sig
 is sure when ``sigma_m <= max_sigma_m``; its points whose match scores at least ``min_score``
 are ``trusted`` and corrected to the surface found (a best match at the end of the window means
 the surface lies beyond it: the caller sees a correction beyond its limit), the others get no
-correction (NaN: not measured). An unsure pair keeps the scan's surface (correction 0) at every
-point on a leaf: the caller never believes a move such a pair cannot see.
+correction (NaN: not measured). An unsure pair keeps the scan's surface at every point it
+confirms on a leaf, moved towards the pair's match only by the weight the two uncertainties
+give it (``prior_sd_m**2 / (prior_sd_m**2 + sigma_m**2)``, the scan's surface being within
+``prior_sd_m`` of the leaf): the caller never believes a move such a pair cannot see.
 """
 
 from __future__ import annotations
@@ -57,8 +59,9 @@ class SurfaceCheck:
         Signed distance (metres) along the axis from the planned point to the surface to use
         (positive: the surface is higher, towards the sensor). A sure pair (its depth
         uncertainty within the limit): the measured surface where ``trusted`` (at the end of the
-        window when the surface lies beyond it), NaN where it found none. An unsure pair: 0, the
-        scan's surface. NaN wherever the point is not ``on_leaf``.
+        window when the surface lies beyond it), NaN where it found none. An unsure pair: the
+        scan's surface (0) moved towards its match by the weight of the uncertainties (see the
+        module docstring). NaN wherever the point is not ``on_leaf``.
     score : (K,) ndarray
         The best normalised cross-correlation (-1..1; NaN where no candidate was plant).
     on_leaf : (K,) bool ndarray
@@ -134,8 +137,8 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
                        intrinsics: CameraIntrinsics, points: ArrayLike, axis: ArrayLike, *,
                        search_m: float = 0.015, step_m: float = 0.0005, patch_m: float = 0.003,
                        margin_m: float = 0.003, exg_threshold: float = 0.12, min_score: float = 0.5,
-                       pose_tol_m: float = 0.003, pair_tol_m: float = 0.005, max_sigma_m: float = 0.0015
-                       ) -> SurfaceCheck:
+                       pose_tol_m: float = 0.003, pair_tol_m: float = 0.005, max_sigma_m: float = 0.0015,
+                       prior_sd_m: float = 0.003) -> SurfaceCheck:
     """Measure the leaf surface along the sensor axis at each point (see the module docstring).
 
     Parameters
@@ -166,6 +169,9 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
         How far (metres, at the leaf) the match may lie off the epipolar line.
     max_sigma_m : float
         Largest depth uncertainty that is trusted, metres.
+    prior_sd_m : float
+        How far (metres, standard deviation along the axis) the leaf may be from the scan's
+        surface: an unsure pair's match is weighted against it.
 
     Returns
     -------
@@ -234,8 +240,11 @@ def surface_along_axis(rgb1: ArrayLike, pose1: CameraPose, rgb2: ArrayLike, pose
     sigma = np.where(np.isfinite(best), np.hypot(pair_across, 1.0) / px_per_m, np.nan)
     sure = bool(good.any()) and float(np.max(sigma[good])) <= max_sigma_m
     trusted = good & sure
-    # a sure pair: its surface (NaN where it found none); an unsure one: the scan's surface
-    corr = np.where(trusted, best, np.nan) if sure else np.zeros(K)
+    if sure:  # its surface (NaN where it found none)
+        corr = np.where(trusted, best, np.nan)
+    else:  # the scan's surface, moved towards a match by the weight its uncertainty allows
+        weight = prior_sd_m ** 2 / (prior_sd_m ** 2 + np.where(good & inner, sigma, np.inf) ** 2)
+        corr = np.where(good & inner, weight * np.nan_to_num(best), 0.0)
     on_leaf = np.zeros(K, dtype=bool)
     for k, x in enumerate(X):
         if not np.isfinite(zc[k]):

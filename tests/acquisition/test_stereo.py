@@ -93,7 +93,8 @@ def test_a_small_seedling_leaf_is_found_in_the_pair_and_a_depth_it_cannot_see_is
     """The seedling's stem-tip leaf (a small leaf, few pixels of texture): with exact poses the pair
     measures the surface; with the kind's pose error (a photo lands up to 30 px off its reported
     pose) the match lies off the epipolar line, the pair says its depth is unsure and keeps the
-    scan's surface, and still finds the leaf at the target (its silhouette, in both photos)."""
+    scan's surface (moved towards its match only by the weight of the uncertainties), and still
+    finds the leaf at the target (its silhouette, in both photos)."""
     cfg = Config.model_validate({"rig": {"intrinsics": INTR}})
     twin, c, n = _seedling_leaf(cfg, variation)
     kin = cfg.rig.kinematics.to_kinematics()
@@ -107,7 +108,11 @@ def test_a_small_seedling_leaf_is_found_in_the_pair_and_a_depth_it_cannot_see_is
         np.testing.assert_allclose(check.correction_m, truth, atol=0.001)
     else:
         assert not check.trusted.any() and (check.sigma_m > 0.0015).all()
-        np.testing.assert_array_equal(check.correction_m, [0.0, 0.0])  # the scan's surface: no blind move
+        # the scan's surface, moved towards the unsure match by less than the match says
+        assert abs(check.correction_m[0]) <= 0.001
+        matched = np.isfinite(check.measured_m)
+        assert (np.abs(check.correction_m[matched]) < np.abs(check.measured_m[matched])).all()
+        assert (check.correction_m[~matched] == 0).all()
 
 
 @pytest.mark.parametrize("variation", [False, True], ids=["exact_poses", "pose_error"])
