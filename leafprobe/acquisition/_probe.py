@@ -456,7 +456,7 @@ class _Visit:
     visits: dict[int, list[PlanSegment]]
     photos: int = 0
     route_s: float = 0.0  # wall time spent routing (re-planning legs), seconds
-    replan: Any = None  # Replanner of a leaf seen moved beyond the limit (:func:`leafprobe.planning.scan_replanner`)
+    replan: Replanner | None = None  # re-plans a leaf seen moved beyond the limit (:func:`leafprobe.planning.scan_replanner`)
 
     def _timed_route(self, start_m: NDArray[np.float64], goal_m: NDArray[np.float64]) -> NDArray[np.float64]:
         t = time.perf_counter()
@@ -791,7 +791,7 @@ class _LeafRun:
     def corrections_mm(self) -> list[float | None]:
         if self.correction is None:
             return []
-        return [None if not np.isfinite(c) else round(float(c) * 1000.0, 3) for c in self.correction]
+        return _rounded(self.correction, 1000.0, 3)
 
     def correct(self, *, stereo: bool) -> str | None:
         """Measure the surface under every location; the flag that skips the leaf, or None.
